@@ -52,7 +52,7 @@ def compiled(fn: ca.Function, cache_dir: Path | None = None, enable: bool = True
         gen.add(fn)
         src_path = Path(gen.generate(tmp + os.sep))
         source = src_path.read_bytes()
-        key = hashlib.sha256(source + ca.__version__.encode()).hexdigest()[:16]
+        key = hashlib.sha256(source + str(ca.CasadiMeta.version()).encode()).hexdigest()[:16]
         so_path = cache / f"{fn.name()}_{key}.so"
         if not so_path.exists():
             cache.mkdir(parents=True, exist_ok=True)
@@ -67,7 +67,7 @@ def compiled(fn: ca.Function, cache_dir: Path | None = None, enable: bool = True
     try:
         return ca.external(fn.name(), str(so_path))
     except RuntimeError as exc:
-        _warn_once(fn.name(), f"loading {so_path.name} failed ({exc}); using the interpreted function")
+        _warn_once(fn.name(), f"loading {so_path.name} failed ({exc}); interpreting instead")
         return fn
 
 

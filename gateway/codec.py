@@ -1,0 +1,199 @@
+"""A thin layer over cantools: encode and decode by name, with the E2E and range checks.
+
+`Codec` is stateless apart from its transmit alive counters; `RxChecker` adds the
+receive-side counter supervision and the per-class bad-frame counts. Bad frames are
+classified (`FrameError`) and returned, never raised: the control loop only ever sees a
+`Decoded` value or a `BadFrame` record.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import cast
+
+import can
+import cantools.database
+
+from dbc import DBC_PATH
+from gateway.e2e import CounterState, CounterVerdict, crc8, next_counter
+from gateway.log import RateLimitedLog
+from gateway.messages import MessageSpec, MessageTable
+
+_LOG = logging.getLogger("quadgw.codec")
+
+
+class CodecError(ValueError):
+    """A programming error on the transmit side: unknown message or signal, value out of range."""
+
+
+class FrameError(enum.Enum):
+    """Classes of bad received frames."""
+
+    UNKNOWN_ID = "unknown_id"
+    WRONG_DLC = "wrong_dlc"
+    BAD_CRC = "bad_crc"
+    COUNTER_REPEATED = "counter_repeated"
+    COUNTER_JUMPED = "counter_jumped"
+    OUT_OF_RANGE = "out_of_range"
+    NOT_DATA = "not_data"
+
+
+@dataclass(frozen=True)
+class Decoded:
+    """A frame that passed every check: physical signal values by name."""
+
+    name: str
+    values: Mapping[str, float]
+    timestamp: float
+
+
+@dataclass(frozen=True)
+class BadFrame:
+    """A frame that failed a check, with the class and a short detail."""
+
+    kind: FrameError
+    frame_id: int
+    name: str | None
+    detail: str
+    timestamp: float
+
+
+class Codec:
+    """Encode and decode the prototype's frames by message name, from the one DBC."""
+
+    def __init__(self, dbc_path: str | Path | None = None) -> None:
+        self.db = cast(cantools.database.can.Database,
+                       cantools.database.load_file(str(dbc_path or DBC_PATH), strict=True))
+        self.table = MessageTable(self.db)
+        self._defs = {m.name: m for m in self.db.messages}
+        self._tx_counter: dict[str, int] = {}
+
+    def encode(self, name: str, values: Mapping[str, float], timestamp: float = 0.0,
+               counter: int | None = None) -> can.Message:
+        """Build the frame of message `name`; protected messages get counter and CRC."""
+        spec = self.table.by_name.get(name)
+        if spec is None:
+            raise CodecError(f"unknown message {name!r}")
+        msg_def = self._defs[name]
+        data = dict(values)
+        if spec.protected:
+            if counter is None:
+                counter = self._tx_counter.get(name, -1)
+                counter = next_counter(counter) if counter >= 0 else 0
+                self._tx_counter[name] = counter
+            data["AliveCounter"] = counter
+            data["CRC"] = 0
+        try:
+            payload = bytearray(msg_def.encode(data, strict=True))
+        except (cantools.database.EncodeError, KeyError, ValueError) as exc:
+            raise CodecError(f"{name}: {exc}") from exc
+        if spec.protected:
+            payload[0] = crc8(spec.frame_id, payload)
+        return can.Message(arbitration_id=spec.frame_id, data=payload, is_extended_id=False,
+                           timestamp=timestamp, dlc=spec.dlc)
+
+    def decode(self, msg: can.Message, now: float | None = None) -> Decoded | BadFrame:
+        """Check id, DLC, CRC and ranges, then decode (no counter state: see RxChecker)."""
+        decoded, _ = self._decode(msg, msg.timestamp if now is None else now)
+        return decoded
+
+    def _decode(self, msg: can.Message, now: float) -> tuple[Decoded | BadFrame, int | None]:
+        fid = msg.arbitration_id
+        if msg.is_error_frame or msg.is_remote_frame:
+            return BadFrame(FrameError.NOT_DATA, fid, None, "error or remote frame", now), None
+        spec = None if msg.is_extended_id else self.table.by_id.get(fid)
+        if spec is None:
+            ext = "extended " if msg.is_extended_id else ""
+            return BadFrame(FrameError.UNKNOWN_ID, fid, None, f"{ext}id 0x{fid:X}", now), None
+        data = bytes(msg.data)
+        if msg.dlc != spec.dlc or len(data) != spec.dlc:
+            detail = f"dlc {msg.dlc} len {len(data)}, expected {spec.dlc}"
+            return BadFrame(FrameError.WRONG_DLC, fid, spec.name, detail, now), None
+        if spec.protected:
+            expected = crc8(fid, data)
+            if data[0] != expected:
+                detail = f"crc 0x{data[0]:02X}, expected 0x{expected:02X}"
+                return BadFrame(FrameError.BAD_CRC, fid, spec.name, detail, now), None
+        values = cast(dict[str, float], self._defs[spec.name].decode(
+            data, decode_choices=False, scaling=True))
+        for sig in self._defs[spec.name].signals:
+            v = float(values[sig.name])
+            lo = -math.inf if sig.minimum is None else sig.minimum
+            hi = math.inf if sig.maximum is None else sig.maximum
+            if not lo - 1e-9 <= v <= hi + 1e-9:
+                detail = f"{sig.name}={v:g} outside [{lo:g}, {hi:g}]"
+                return BadFrame(FrameError.OUT_OF_RANGE, fid, spec.name, detail, now), None
+        counter = int(values["AliveCounter"]) if spec.protected else None
+        vals = {k: float(v) for k, v in values.items()}
+        return Decoded(spec.name, vals, now), counter
+
+
+@dataclass
+class RxStats:
+    """Per-class counts of bad frames and the count of good ones."""
+
+    good: int = 0
+    bad: dict[FrameError, int] = field(default_factory=lambda: dict.fromkeys(FrameError, 0))
+
+    @property
+    def bad_total(self) -> int:
+        """All bad frames so far."""
+        return sum(self.bad.values())
+
+
+class RxChecker:
+    """Receive path checks: the codec's checks plus alive-counter supervision and counts."""
+
+    def __init__(self, codec: Codec, log_interval_s: float = 5.0) -> None:
+        self.codec = codec
+        self.stats = RxStats()
+        self.counters: dict[str, CounterState] = {
+            s.name: CounterState() for s in codec.table if s.protected}
+        self._last_rx: dict[str, float] = {}
+        self._rlog = RateLimitedLog(_LOG, log_interval_s)
+
+    def check(self, msg: can.Message, now: float) -> Decoded | BadFrame:
+        """Classify `msg` received at `now`; count and log bad frames, never raise."""
+        try:
+            result, counter = self.codec._decode(msg, now)
+        except Exception as exc:  # a decoder bug must not reach the loop
+            result = BadFrame(FrameError.OUT_OF_RANGE, msg.arbitration_id, None,
+                              f"decoder error: {exc}", now)
+            counter = None
+        if isinstance(result, Decoded) and counter is not None:
+            result = self._check_counter(result, counter, now)
+        if isinstance(result, BadFrame):
+            self.stats.bad[result.kind] += 1
+            self._rlog.warning(result.kind.value, "bad frame", kind=result.kind.value,
+                               id=f"0x{result.frame_id:X}", detail=result.detail,
+                               count=self.stats.bad[result.kind])
+        else:
+            self.stats.good += 1
+        return result
+
+    def _check_counter(self, dec: Decoded, counter: int, now: float) -> Decoded | BadFrame:
+        state = self.counters[dec.name]
+        spec = self.codec.table.by_name[dec.name]
+        last = self._last_rx.get(dec.name)
+        if last is not None and spec.timeout_s > 0 and now - last > spec.timeout_s:
+            state.reset()
+        self._last_rx[dec.name] = now
+        verdict = state.update(counter)
+        kind = {CounterVerdict.REPEATED: FrameError.COUNTER_REPEATED,
+                CounterVerdict.JUMPED: FrameError.COUNTER_JUMPED,
+                CounterVerdict.INVALID: FrameError.COUNTER_JUMPED}.get(verdict)
+        if kind is not None:
+            return BadFrame(kind, spec.frame_id, dec.name, f"counter {counter}", now)
+        if not state.valid:
+            return BadFrame(FrameError.COUNTER_JUMPED, spec.frame_id, dec.name,
+                            f"counter score {state.score}", now)
+        return dec
+
+    def spec(self, name: str) -> MessageSpec:
+        """The table row of message `name`."""
+        return self.codec.table.by_name[name]

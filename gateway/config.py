@@ -1,0 +1,103 @@
+"""The gateway's configuration: one YAML file read once at start-up into frozen dataclasses.
+
+Every key, its type and its range is declared here; `load_config` rejects an unknown key, a
+wrong type or an out-of-range value with one `ConfigError` naming the file and the key.
+The default file ships with the package (`gateway/default.yaml`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from gateway.schema import ConfigError, load_dataclass, read_yaml, rng
+
+DEFAULT_CONFIG = Path(__file__).with_name("default.yaml")
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """The CAN bus: python-can interface and channel."""
+
+    interface: str = field(default="virtual", metadata={"choices": ("virtual", "socketcan")})
+    channel: str = "quadgw"
+    bitrate: int = field(default=500000, metadata=rng(10000, 1000000))
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """The control loop; its period is the DBC cycle time of GW_TorqueCorrection."""
+
+    time_scale: float = field(default=1.0, metadata=rng(0.01, 1000.0))
+    max_lag_periods: float = field(default=5.0, metadata=rng(1.0, 1000.0))
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Limits of the torque correction and the conditions for the active state."""
+
+    corr_max_nm: float = field(default=15.0, metadata=rng(0.0, 30.0))
+    rate_up_nm_per_s: float = field(default=1500.0, metadata=rng(0.0, 100000.0))
+    rate_down_nm_per_s: float = field(default=3000.0, metadata=rng(0.0, 100000.0))
+    window_s: float = field(default=0.25, metadata=rng(0.01, 10.0))
+    window_max_delta_nm: float = field(default=25.0, metadata=rng(0.0, 100.0))
+    torque_min_nm: float = field(default=-30.0, metadata=rng(-80.0, 0.0))
+    torque_max_nm: float = field(default=57.0, metadata=rng(0.0, 80.0))
+    speed_min_kmh: float = field(default=5.0, metadata=rng(0.0, 200.0))
+    speed_max_kmh: float = field(default=60.0, metadata=rng(0.0, 200.0))
+    recovery_s: float = field(default=0.2, metadata=rng(0.0, 60.0))
+
+
+@dataclass(frozen=True)
+class RouteConfig:
+    """The surveyed route map used for localisation and preview."""
+
+    map: str | None = None
+    max_lateral_m: float = field(default=2.0, metadata=rng(0.0, 100.0))
+    max_innovation_m: float = field(default=1.0, metadata=rng(0.0, 100.0))
+    min_solution_type: int = field(default=3, metadata=rng(0, 4))
+    min_satellites: int = field(default=5, metadata=rng(0, 64))
+    gps_latency_s: float = field(default=0.02, metadata=rng(0.0, 1.0))
+    gps_gain: float = field(default=0.2, metadata=rng(0.0, 1.0))
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Speed and acceleration from the front-left (undriven) wheel."""
+
+    accel_cutoff_hz: float = field(default=8.0, metadata=rng(0.1, 50.0))
+    process_noise: float = field(default=30.0, metadata=rng(1e-6, 1e6))
+    speed_noise: float = field(default=0.02, metadata=rng(1e-6, 10.0))
+
+
+@dataclass(frozen=True)
+class LoggingConfig:
+    """Log level, rate limit of repeated lines, and the optional CAN trace."""
+
+    level: str = field(default="info", metadata={"choices": ("debug", "info", "warning", "error")})
+    rate_limit_s: float = field(default=5.0, metadata=rng(0.0, 3600.0))
+    trace: str | None = None
+    trace_max_bytes: int = field(default=0, metadata=rng(0, 2**40))
+
+
+@dataclass(frozen=True)
+class GatewayConfig:
+    """The whole configuration file."""
+
+    bus: BusConfig = field(default_factory=BusConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    route: RouteConfig = field(default_factory=RouteConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    logging: LoggingConfig = field(default_factory=LoggingConfig)
+
+
+def load_config(path: str | Path | None = None) -> GatewayConfig:
+    """Read and validate a config file (the packaged default when `path` is None)."""
+    src = Path(path) if path is not None else DEFAULT_CONFIG
+    cfg = load_dataclass(GatewayConfig, read_yaml(src), str(src))
+    if cfg.safety.speed_min_kmh >= cfg.safety.speed_max_kmh:
+        raise ConfigError(str(src), "safety.speed_min_kmh",
+                          f"a value below safety.speed_max_kmh ({cfg.safety.speed_max_kmh})",
+                          cfg.safety.speed_min_kmh)
+    return cfg

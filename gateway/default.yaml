@@ -1,0 +1,43 @@
+# quadgw gateway configuration (the packaged default). Every key is optional; a missing key
+# takes the value shown here. `quadgw check-config FILE` validates a file without running.
+
+bus:
+  interface: virtual      # virtual (in-process, for the demo) or socketcan (can0, vcan0)
+  channel: quadgw         # python-can channel: a virtual bus name, or can0 / vcan0
+  bitrate: 500000         # bit/s, used by the can0 bring-up (systemd/), informational here
+
+loop:
+  time_scale: 1.0         # stretch every period, timeout and rate limit by this factor (1 = real time)
+  max_lag_periods: 5.0    # a cycle this many periods late counts as lagging (fault)
+
+safety:
+  corr_max_nm: 15.0       # absolute limit of the torque correction at the motor, N m
+  rate_up_nm_per_s: 1500.0    # per-frame rate limit while the correction grows in magnitude
+  rate_down_nm_per_s: 3000.0  # per-frame rate limit while it shrinks (a fault still zeroes at once)
+  window_s: 0.25          # window of the per-window change limit
+  window_max_delta_nm: 25.0   # largest change of the correction within one window
+  torque_min_nm: -30.0    # motor torque limits on request + correction, N m
+  torque_max_nm: 57.0
+  speed_min_kmh: 5.0      # the comfort function is active only inside this speed window
+  speed_max_kmh: 60.0
+  recovery_s: 0.2         # inputs must be healthy this long before leaving the fault state
+
+route:
+  map: null               # route map CSV (station_m,east_m,north_m,z_left_m,z_right_m); null = none
+  max_lateral_m: 2.0      # a GPS fix farther than this from the route invalidates localisation
+  max_innovation_m: 1.0   # a fix this far from the dead-reckoned station invalidates it
+  min_solution_type: 3    # 3 RTK float, 4 RTK fixed
+  min_satellites: 5
+  gps_latency_s: 0.02     # age of a GPS fix when its frame arrives
+  gps_gain: 0.2           # complementary-filter gain of a fix against wheel odometry
+
+estimator:
+  accel_cutoff_hz: 8.0    # low-pass cut-off of the front-left wheel acceleration
+  process_noise: 30.0     # Kalman filter jerk noise density, (m/s^3)^2/Hz
+  speed_noise: 0.02       # wheel-speed measurement noise, m/s
+
+logging:
+  level: info             # debug, info, warning, error
+  rate_limit_s: 5.0       # a repeated log line is printed at most once per this interval
+  trace: null             # record every frame to this file (.log, .asc, .blf, .mf4 by extension)
+  trace_max_bytes: 0      # rotate the trace at this size (0 = never)

@@ -1,0 +1,137 @@
+"""Validated loading of YAML mappings into frozen dataclass trees.
+
+One loader serves the gateway config, the plant parameters and the scenarios: a field's
+type annotation gives the expected type, `dataclasses.field(metadata={"min": .., "max": ..,
+"choices": ..})` gives its range, and every error names the file, the dotted key and what was
+expected, so that start-up can end with one clear line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A configuration file is unreadable, has an unknown key, a wrong type or a bad value."""
+
+    def __init__(self, source: str, key: str, expected: str, got: object = None) -> None:
+        self.source, self.key, self.expected = source, key, expected
+        where = f"{source}: " + (f"key '{key}': " if key else "")
+        tail = "" if got is None else f", got {got!r}"
+        super().__init__(f"{where}expected {expected}{tail}")
+
+
+def read_yaml(path: str | Path) -> Any:
+    """Parse a YAML file, turning I/O and syntax errors into ConfigError."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(str(path), "", f"a readable file ({exc.strerror})") from exc
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        line = f" (line {mark.line + 1})" if mark is not None else ""
+        raise ConfigError(str(path), "", f"valid YAML{line}") from exc
+
+
+def load_dataclass(cls: type[T], data: object, source: str, prefix: str = "") -> T:
+    """Build `cls` (a dataclass) from `data`; missing keys take the field defaults."""
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(source, prefix, "a mapping", type(data).__name__)
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    for key in data:
+        if key not in fields:
+            allowed = ", ".join(sorted(fields))
+            raise ConfigError(source, _join(prefix, str(key)), f"one of the keys: {allowed}",
+                              "unknown key")
+    kwargs: dict[str, Any] = {}
+    for name, fld in fields.items():
+        key = _join(prefix, name)
+        if name in data:
+            kwargs[name] = _convert(hints[name], data[name], source, key, fld.metadata)
+        elif fld.default is dataclasses.MISSING and fld.default_factory is dataclasses.MISSING:
+            raise ConfigError(source, key, "a value (required key is missing)")
+    return cls(**kwargs)
+
+
+def _join(prefix: str, name: str) -> str:
+    return f"{prefix}.{name}" if prefix else name
+
+
+def _convert(tp: Any, value: object, source: str, key: str, meta: Mapping[str, Any]) -> Any:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _convert(inner[0], value, source, key, meta)
+    if dataclasses.is_dataclass(tp):
+        return load_dataclass(typing.cast(type[Any], tp), value, source, key)
+    if origin is typing.Literal:
+        if value not in args:
+            raise ConfigError(source, key, "one of " + ", ".join(map(repr, args)), value)
+        return value
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(source, key, "a list", value)
+        elem = args[0]
+        items = tuple(_convert(elem, v, source, f"{key}[{i}]", meta) for i, v in enumerate(value))
+        if len(args) == 2 and args[1] is Ellipsis:
+            if not items and meta.get("nonempty", True):
+                raise ConfigError(source, key, "a non-empty list", value)
+            return items
+        if len(items) != len(args):
+            raise ConfigError(source, key, f"a list of {len(args)} items", value)
+        return items
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(source, key, "true or false", value)
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(source, key, "an integer", value)
+        _check_range(value, source, key, meta)
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(source, key, "a number", value)
+        if not math.isfinite(value):
+            raise ConfigError(source, key, "a finite number", value)
+        _check_range(float(value), source, key, meta)
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(source, key, "a string", value)
+        choices = meta.get("choices")
+        if choices is not None and value not in choices:
+            raise ConfigError(source, key, "one of " + ", ".join(map(repr, choices)), value)
+        return value
+    raise ConfigError(source, key, f"a supported type (internal: {tp!r})")
+
+
+def _check_range(value: float, source: str, key: str, meta: Mapping[str, Any]) -> None:
+    lo, hi = meta.get("min"), meta.get("max")
+    if lo is not None and value < lo:
+        raise ConfigError(source, key, f"a value >= {lo}", value)
+    if hi is not None and value > hi:
+        raise ConfigError(source, key, f"a value <= {hi}", value)
+
+
+def rng(lo: float | None = None, hi: float | None = None, **extra: Any) -> dict[str, Any]:
+    """Field metadata for a range-checked number: `field(default=1.0, metadata=rng(0, 5))`."""
+    return {"min": lo, "max": hi, **extra}

@@ -1,0 +1,142 @@
+"""Codec: round trip of every message, and each class of bad frame detected and counted."""
+
+from __future__ import annotations
+
+import can
+import pytest
+
+from gateway.codec import BadFrame, Codec, CodecError, Decoded, FrameError, RxChecker
+from gateway.e2e import COUNTER_MODULO, crc8
+
+
+def _midrange(codec: Codec, name: str) -> dict[str, float]:
+    """A value for every non-protection signal, a third of the way into its range."""
+    out: dict[str, float] = {}
+    for sig in codec.db.get_message_by_name(name).signals:
+        if sig.name in ("CRC", "AliveCounter"):
+            continue
+        lo, hi = float(sig.minimum), float(sig.maximum)
+        raw = round((lo + (hi - lo) / 3.0 - sig.offset) / sig.scale)
+        out[sig.name] = raw * sig.scale + sig.offset
+    return out
+
+
+@pytest.fixture()
+def codec() -> Codec:
+    return Codec()
+
+
+def test_crc_check_value() -> None:
+    from crccheck.crc import Crc8SaeJ1850
+
+    assert Crc8SaeJ1850.calc(b"123456789") == 0x4B
+    # DataID enters the CRC: the same payload under another id gives another CRC
+    assert crc8(0x100, bytes(8)) != crc8(0x110, bytes(8))
+
+
+def test_round_trip_every_message(codec: Codec) -> None:
+    rx = RxChecker(codec)
+    for spec in codec.table:
+        values = _midrange(codec, spec.name)
+        msg = codec.encode(spec.name, values)
+        assert msg.arbitration_id == spec.frame_id and msg.dlc == spec.dlc
+        out = rx.check(msg, 1.0)
+        assert isinstance(out, Decoded), out
+        for key, val in values.items():
+            sig = codec.db.get_message_by_name(spec.name).get_signal_by_name(key)
+            assert out.values[key] == pytest.approx(val, abs=sig.scale / 2), key
+    assert rx.stats.good == len(codec.table) and rx.stats.bad_total == 0
+
+
+def test_counter_increments_and_wraps(codec: Codec) -> None:
+    seen = [int(codec.decode(codec.encode("GW_TorqueCorrection", {
+        "TorqueCorrection": 1.0, "CorrectionActive": 1})).values["AliveCounter"])  # type: ignore[union-attr]
+        for _ in range(2 * COUNTER_MODULO)]
+    assert seen[:COUNTER_MODULO] == list(range(COUNTER_MODULO))
+    assert seen[COUNTER_MODULO:] == list(range(COUNTER_MODULO))
+
+
+def _torque_request(codec: Codec, **kw: float) -> can.Message:
+    return codec.encode("VCU_TorqueRequest", {"TorqueRequest": 5.0, "ComfortEnable": 1}, **kw)
+
+
+def _kind(result: Decoded | BadFrame) -> FrameError | None:
+    return result.kind if isinstance(result, BadFrame) else None
+
+
+def test_unknown_id(codec: Codec) -> None:
+    rx = RxChecker(codec)
+    assert _kind(rx.check(can.Message(arbitration_id=0x7FF, data=bytes(8)), 0)) \
+        is FrameError.UNKNOWN_ID
+    ext = can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=True)
+    assert _kind(rx.check(ext, 0)) is FrameError.UNKNOWN_ID
+    assert rx.stats.bad[FrameError.UNKNOWN_ID] == 2
+
+
+def test_wrong_dlc(codec: Codec) -> None:
+    rx = RxChecker(codec)
+    msg = _torque_request(codec)
+    short = can.Message(arbitration_id=msg.arbitration_id, data=bytes(msg.data[:5]),
+                        is_extended_id=False)
+    assert _kind(rx.check(short, 0)) is FrameError.WRONG_DLC
+    assert rx.stats.bad[FrameError.WRONG_DLC] == 1
+
+
+def test_bad_crc(codec: Codec) -> None:
+    rx = RxChecker(codec)
+    msg = _torque_request(codec)
+    msg.data[0] ^= 0x01
+    assert _kind(rx.check(msg, 0)) is FrameError.BAD_CRC
+    msg.data[0] = 0
+    assert _kind(rx.check(msg, 0)) in (FrameError.BAD_CRC, None)
+    assert rx.stats.bad[FrameError.BAD_CRC] >= 1
+
+
+def test_counter_repeated_and_jumped(codec: Codec) -> None:
+    rx = RxChecker(codec)
+    first = _torque_request(codec, counter=3)
+    assert isinstance(rx.check(first, 0.00), Decoded)
+    assert _kind(rx.check(_torque_request(codec, counter=3), 0.01)) is FrameError.COUNTER_REPEATED
+    assert _kind(rx.check(_torque_request(codec, counter=7), 0.02)) is FrameError.COUNTER_JUMPED
+    assert isinstance(rx.check(_torque_request(codec, counter=8), 0.03), Decoded)
+    assert rx.stats.bad[FrameError.COUNTER_REPEATED] == 1
+    assert rx.stats.bad[FrameError.COUNTER_JUMPED] == 1
+
+
+def test_counter_score_invalidates_then_recovers(codec: Codec) -> None:
+    rx = RxChecker(codec)
+    t = 0.0
+    for _ in range(8):  # replay the same frame: every one after the first is wrong
+        rx.check(_torque_request(codec, counter=1), t)
+        t += 0.01
+    # a correct sequence is still refused until the score has fallen below the limit
+    results = []
+    for c in range(2, 14):
+        results.append(rx.check(_torque_request(codec, counter=c), t))
+        t += 0.01
+    assert isinstance(results[0], BadFrame)
+    assert isinstance(results[-1], Decoded)
+
+
+def test_out_of_range(codec: Codec) -> None:
+    rx = RxChecker(codec)
+    spec = codec.table.by_name["WheelSpeeds"]
+    raw = int(161 / 0.005)  # 161 rad/s > the DBC maximum of 160
+    data = raw.to_bytes(2, "little", signed=True) + bytes(6)
+    msg = can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False)
+    assert _kind(rx.check(msg, 0)) is FrameError.OUT_OF_RANGE
+
+
+def test_error_and_remote_frames(codec: Codec) -> None:
+    rx = RxChecker(codec)
+    assert _kind(rx.check(can.Message(arbitration_id=0x100, is_error_frame=True), 0)) \
+        is FrameError.NOT_DATA
+    assert _kind(rx.check(can.Message(arbitration_id=0x100, is_remote_frame=True, dlc=8), 0)) \
+        is FrameError.NOT_DATA
+
+
+def test_encode_rejects_bad_input(codec: Codec) -> None:
+    with pytest.raises(CodecError):
+        codec.encode("NoSuchMessage", {})
+    with pytest.raises(CodecError):
+        codec.encode("GW_TorqueCorrection", {"TorqueCorrection": 99.0, "CorrectionActive": 1})

@@ -1,0 +1,66 @@
+"""Config: the default loads; every error gives the promised line and exit code 2."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from gateway.cli import main
+from gateway.config import DEFAULT_CONFIG, load_config
+from gateway.schema import ConfigError
+
+
+def test_default_is_valid() -> None:
+    cfg = load_config()
+    assert cfg.bus.interface == "virtual"
+    assert load_config(DEFAULT_CONFIG) == cfg
+
+
+@pytest.mark.parametrize(("text", "key", "expected"), [
+    ("bus:\n  interfase: socketcan\n", "bus.interfase", "one of the keys"),
+    ("bus:\n  interface: pcan\n", "bus.interface", "one of 'virtual', 'socketcan'"),
+    ("safety:\n  corr_max_nm: fast\n", "safety.corr_max_nm", "a number"),
+    ("safety:\n  corr_max_nm: 99\n", "safety.corr_max_nm", "a value <= 30.0"),
+    ("loop:\n  time_scale: -1\n", "loop.time_scale", "a value >= 0.01"),
+    ("route:\n  min_satellites: 2.5\n", "route.min_satellites", "an integer"),
+    ("safety:\n  speed_min_kmh: 70\n", "safety.speed_min_kmh", "below safety.speed_max_kmh"),
+    ("- just\n- a list\n", "", "a mapping"),
+])
+def test_errors_name_file_key_and_expectation(tmp_path: Path, text: str, key: str,
+                                              expected: str) -> None:
+    path = tmp_path / "cfg.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    assert err.value.key == key
+    assert str(path) in str(err.value) and expected in str(err.value)
+
+
+def test_syntax_error_and_missing_file(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("bus: [unclosed\n")
+    with pytest.raises(ConfigError, match="valid YAML"):
+        load_config(bad)
+    with pytest.raises(ConfigError, match="readable file"):
+        load_config(tmp_path / "missing.yaml")
+
+
+def test_check_config_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["check-config", str(DEFAULT_CONFIG)]) == 0
+    assert capsys.readouterr().out.startswith("OK")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("logging:\n  level: loud\n")
+    assert main(["check-config", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "logging.level" in err[0] and str(bad) in err[0]
+
+
+def test_console_script_exit_code(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("loop: {time_scale: zero}\n")
+    proc = subprocess.run([sys.executable, "-m", "gateway.cli", "check-config", str(bad)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and "loop.time_scale" in proc.stderr

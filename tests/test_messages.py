@@ -1,0 +1,54 @@
+"""The message table is derived from the DBC and matches it."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import cantools
+import pytest
+
+from dbc import DBC_PATH
+from gateway.codec import Codec
+from gateway.messages import TIMEOUT_PERIODS
+
+
+def test_table_matches_dbc() -> None:
+    db = cantools.database.load_file(str(DBC_PATH))
+    table = Codec().table
+    assert len(table) == len(db.messages)
+    for m in db.messages:
+        spec = table.by_id[m.frame_id]
+        assert spec.name == m.name and spec.dlc == m.length
+        assert m.cycle_time and spec.period_s == m.cycle_time / 1000
+        assert spec.timeout_s == pytest.approx(spec.period_s * TIMEOUT_PERIODS)
+        assert spec.senders == tuple(m.senders)
+
+
+def test_required_messages_and_rates() -> None:
+    table = Codec().table
+    rates = {s.name: round(1 / s.period_s) for s in table}
+    for name in ("WheelSpeeds", "SuspensionTravel", "VCU_TorqueRequest", "INV_Feedback",
+                 "GW_TorqueCorrection", "IMU_Accel"):
+        assert rates[name] == 100, name
+    assert rates["GW_Status"] == 10
+    for name in ("VBOX_1", "VBOX_2", "VBOX_RTK_LAT", "VBOX_RTK_LON"):
+        assert rates[name] == 20
+    protected = {s.name for s in table if s.protected}
+    assert {"VCU_TorqueRequest", "INV_Feedback", "GW_TorqueCorrection"} <= protected
+    assert {s.name for s in table.sent_by("GW")} == {"GW_TorqueCorrection", "GW_Status"}
+
+
+def test_dbc_resolutions() -> None:
+    db = cantools.database.load_file(str(DBC_PATH))
+    assert db.get_message_by_name("WheelSpeeds").get_signal_by_name("WheelSpeedFL").scale <= 0.01
+    assert db.get_message_by_name("SuspensionTravel").get_signal_by_name(
+        "SuspTravelRL").scale <= 0.1
+    lat = db.get_message_by_name("VBOX_RTK_LAT").get_signal_by_name("LatitudeRTK")
+    assert lat.scale * 1852.0 <= 0.01  # minutes -> metres: better than 1 cm
+
+
+def test_cantools_dump_works() -> None:
+    out = subprocess.run([sys.executable, "-m", "cantools", "dump", str(DBC_PATH)],
+                         capture_output=True, text=True, check=True)
+    assert "GW_TorqueCorrection" in out.stdout and "Cycle time:     10 ms" in out.stdout
