@@ -16,6 +16,7 @@ from gateway.schema import ConfigError
 # Modules contributing subcommands, in the order `--help` lists them.
 _SUBCOMMAND_MODULES = (
     "gateway.check_config",
+    "gateway.logcmd",
 )
 
 
