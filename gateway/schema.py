@@ -65,7 +65,10 @@ def load_dataclass(cls: type[T], data: object, source: str, prefix: str = "") ->
             kwargs[name] = _convert(hints[name], data[name], source, key, fld.metadata)
         elif fld.default is dataclasses.MISSING and fld.default_factory is dataclasses.MISSING:
             raise ConfigError(source, key, "a value (required key is missing)")
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except (ValueError, TypeError) as exc:  # cross-field checks in __post_init__
+        raise ConfigError(source, prefix, f"consistent values ({exc})") from exc
 
 
 def _join(prefix: str, name: str) -> str:

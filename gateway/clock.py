@@ -1,0 +1,81 @@
+"""Time: a scaled monotonic clock and a rate keeper on non-drifting deadlines.
+
+All gateway logic runs in *scaled* time: `ScaledClock.now()` is wall-clock monotonic time
+since start divided by the time scale, so a time scale of 10 stretches every period,
+timeout and rate limit tenfold in wall time while the code sees nominal values.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+
+class ScaledClock:
+    """Monotonic time since construction, divided by `scale`."""
+
+    def __init__(self, scale: float = 1.0, wall: Callable[[], float] = time.monotonic) -> None:
+        if scale <= 0:
+            raise ValueError("time scale must be positive")
+        self.scale = scale
+        self._wall = wall
+        self._t0 = wall()
+
+    def now(self) -> float:
+        """Scaled seconds since start."""
+        return (self._wall() - self._t0) / self.scale
+
+    def sleep_until(self, t: float) -> None:
+        """Sleep until scaled time `t` (returns at once if it has passed)."""
+        delay = t * self.scale - (self._wall() - self._t0)
+        if delay > 0:
+            time.sleep(delay)
+
+
+@dataclass
+class RateStats:
+    """Loop timing figures: cycles, overruns, skipped cycles, lateness (scaled s)."""
+
+    cycles: int = 0
+    overruns: int = 0
+    skipped: int = 0
+    last_lateness: float = 0.0
+    max_lateness: float = 0.0
+
+
+class RateKeeper:
+    """Wake at t0 + k * period (never drifting); count overruns and notice lagging.
+
+    A cycle that starts more than one period late is an overrun; one more than
+    `max_lag_periods` late is lagging, and the missed deadlines are skipped, so the loop
+    re-synchronises instead of bursting.
+    """
+
+    def __init__(self, clock: ScaledClock, period: float, max_lag_periods: float = 5.0) -> None:
+        self.clock, self.period, self.max_lag = clock, period, max_lag_periods
+        self.next_t = clock.now() + period
+        self.stats = RateStats()
+
+    def wait(self) -> float:
+        """Sleep to the next deadline; return it (the cycle's nominal time)."""
+        self.clock.sleep_until(self.next_t)
+        deadline = self.next_t
+        late = self.clock.now() - deadline
+        s = self.stats
+        s.cycles += 1
+        s.last_lateness = max(late, 0.0)
+        s.max_lateness = max(s.max_lateness, s.last_lateness)
+        if late > self.period:
+            s.overruns += 1
+        if late > self.max_lag * self.period:
+            missed = int(late // self.period)
+            s.skipped += missed
+            self.next_t += missed * self.period
+        self.next_t += self.period
+        return deadline
+
+    @property
+    def lagging(self) -> bool:
+        """True when the last cycle started more than one period late."""
+        return self.stats.last_lateness > self.period

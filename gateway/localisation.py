@@ -1,0 +1,99 @@
+"""Localisation on the surveyed route: GPS fixes projected onto the map, wheel odometry between.
+
+The station (distance along the route, of the vehicle's reference point, the centre of
+gravity, where the logger's antenna position is referred to) is dead-reckoned with the
+estimated speed every cycle and pulled towards each GPS fix by a complementary-filter gain.
+A fix is first moved forward by the logger's latency. Localisation is valid only while
+the fix quality is good enough (solution type, satellites), the fix is fresh, lies close
+to the route (lateral offset) and agrees with the dead-reckoned station (innovation), and
+the preview ahead is covered by the map.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from gateway.config import RouteConfig
+from gateway.route import RouteMap
+
+
+@dataclass(frozen=True)
+class GpsFix:
+    """A GPS position fix as received (latitude/longitude in minutes)."""
+
+    rx_time: float
+    lat_min: float
+    lon_min: float
+    solution_type: int
+    satellites: int
+
+
+@dataclass(frozen=True)
+class Localisation:
+    """Station along the route and whether it may be used for preview."""
+
+    station: float
+    valid: bool
+    reason: str
+
+
+class Localiser:
+    """Complementary filter of GPS fixes and wheel odometry on the route map."""
+
+    def __init__(self, route: RouteMap, cfg: RouteConfig, lookahead_m: float,
+                 lookbehind_m: float, gps_timeout_s: float) -> None:
+        self.route, self.cfg = route, cfg
+        self.lookahead, self.lookbehind = lookahead_m, lookbehind_m
+        self.gps_timeout = gps_timeout_s
+        self.station: float | None = None
+        self.last_fix_t = -1e9
+        self.rejected = 0
+        self._reason = "no fix yet"
+
+    def reset(self) -> None:
+        """Forget the position (wait for the next good fix)."""
+        self.station = None
+        self._reason = "reset"
+
+    def update(self, now: float, dt: float, speed: float, fix: GpsFix | None) -> Localisation:
+        """Dead-reckon by `speed * dt`, fold in `fix` if there is one, judge validity."""
+        if self.station is not None:
+            self.station += speed * dt
+        if fix is not None:
+            self._fold(fix, speed)
+        if self.station is None:
+            return Localisation(0.0, False, self._reason)
+        reason = self._reason
+        if now - self.last_fix_t > self.gps_timeout:
+            reason = "gps stale"
+        elif not (self.route.station[0] + self.lookbehind <= self.station
+                  <= self.route.station[-1] - self.lookahead):
+            reason = "outside map"
+        return Localisation(self.station, reason == "ok", reason)
+
+    def _fold(self, fix: GpsFix, speed: float) -> None:
+        cfg = self.cfg
+        if fix.solution_type < cfg.min_solution_type or fix.satellites < cfg.min_satellites:
+            self._reject(f"fix quality {fix.solution_type}/{fix.satellites} sats")
+            return
+        east, north = self.route.from_latlon_min(fix.lat_min, fix.lon_min)
+        s_fix, lateral = self.route.project(float(east), float(north), self.station)
+        if abs(lateral) > cfg.max_lateral_m:
+            self._reject(f"off route {lateral:.2f} m")
+            return
+        s_now = s_fix + speed * cfg.gps_latency_s
+        self.last_fix_t = fix.rx_time
+        if self.station is None:
+            self.station, self._reason = s_now, "ok"
+            return
+        innovation = s_now - self.station
+        if abs(innovation) > cfg.max_innovation_m:
+            self.station = s_now  # re-acquire; valid again from the next consistent fix
+            self._reject(f"innovation {innovation:.2f} m")
+            return
+        self.station += cfg.gps_gain * innovation
+        self._reason = "ok"
+
+    def _reject(self, reason: str) -> None:
+        self.rejected += 1
+        self._reason = reason

@@ -1,0 +1,101 @@
+"""Receive side: a python-can listener that checks every frame into a latest-value store.
+
+The store keeps, per message name, the last good value with its receive time, and whether
+a bad frame of that message (wrong DLC, bad CRC, wrong counter, value out of range) has
+arrived since the control loop last looked. Freshness comes from the message table's
+timeouts. Thread safe: the listener runs in python-can's Notifier thread (real time) or
+is fed directly by the lockstep harness.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import can
+
+from gateway.codec import BadFrame, Decoded, FrameError, RxChecker
+from gateway.log import RateLimitedLog
+
+_LOG = logging.getLogger("quadgw.rx")
+
+
+@dataclass(frozen=True)
+class Sample:
+    """The last good value of a message and when it arrived (scaled time)."""
+
+    decoded: Decoded
+    rx_time: float
+
+
+class LatestValueStore:
+    """Latest good value per message, plus bad-frame flags since the last `take_bad()`."""
+
+    def __init__(self, checker: RxChecker) -> None:
+        self.checker = checker
+        self._lock = threading.Lock()
+        self._latest: dict[str, Sample] = {}
+        self._bad: dict[str, FrameError] = {}
+        self._seq: dict[str, int] = {}
+
+    def put(self, msg: can.Message, now: float) -> Decoded | BadFrame:
+        """Check `msg` received at `now` and store it; never raises."""
+        with self._lock:
+            result = self.checker.check(msg, now)
+            if isinstance(result, Decoded):
+                self._latest[result.name] = Sample(result, now)
+                self._seq[result.name] = self._seq.get(result.name, 0) + 1
+            elif result.name is not None:
+                self._bad[result.name] = result.kind
+            return result
+
+    def get(self, name: str) -> Sample | None:
+        """The last good sample of `name`, or None."""
+        with self._lock:
+            return self._latest.get(name)
+
+    def seq(self, name: str) -> int:
+        """How many good frames of `name` arrived so far (to notice new ones)."""
+        with self._lock:
+            return self._seq.get(name, 0)
+
+    def fresh(self, name: str, now: float) -> bool:
+        """True when a good frame of `name` arrived within its table timeout."""
+        sample = self.get(name)
+        timeout = self.checker.spec(name).timeout_s
+        return sample is not None and now - sample.rx_time <= timeout
+
+    def take_bad(self) -> dict[str, FrameError]:
+        """Messages with a bad frame since the previous call (and clear the flags)."""
+        with self._lock:
+            bad, self._bad = self._bad, {}
+            return bad
+
+
+class RxListener(can.Listener):  # type: ignore[misc]
+    """Feeds the store from a python-can Notifier; survives errors in its thread."""
+
+    def __init__(self, store: LatestValueStore, now: Callable[[], float],
+                 tap: Callable[[can.Message], None] | None = None) -> None:
+        self.store, self.now, self.tap = store, now, tap
+        self.errors = 0
+        self._rlog = RateLimitedLog(_LOG)
+
+    def on_message_received(self, msg: can.Message) -> None:
+        """Store the frame (and hand it to the trace tap)."""
+        try:
+            if self.tap is not None:
+                self.tap(msg)
+            self.store.put(msg, self.now())
+        except Exception as exc:  # never let the Notifier thread die
+            self.errors += 1
+            self._rlog.warning("listener", "receive error", error=exc, count=self.errors)
+
+    def on_error(self, exc: Exception) -> None:
+        """python-can calls this when `recv` raises (e.g. the link went down)."""
+        self.errors += 1
+        self._rlog.warning("bus", "bus receive error", error=exc, count=self.errors)
+        time.sleep(0.01)  # a bus that keeps raising must not spin the receive thread
