@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -79,7 +80,7 @@ def test_absolute_and_rate_limits() -> None:
     steps = [b - a for a, b in zip([0.0, *out], out, strict=False)]
     assert max(steps) <= CFG.rate_up_nm_per_s * 0.01 + 1e-12
     down = _limit([1e9] * 20 + [0.0] * 5)
-    drops = [a - b for a, b in zip(down, down[1:], strict=False)]
+    drops = [a - b for a, b in itertools.pairwise(down)]
     assert max(drops) <= CFG.rate_down_nm_per_s * 0.01 + 1e-12
 
 
