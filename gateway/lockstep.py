@@ -1,0 +1,98 @@
+"""Lockstep: the plant and the gateway in one process on the python-can virtual bus.
+
+Deterministic and faster than real time: simulated time advances in steps of the
+gateway's period; each step the plant integrates and sends its sensor frames (stamped
+with simulated time), the gateway reads them, runs one cycle and sends its frames, which
+the plant's inverter reads on its next step (one period of transport, as on the bus). A
+monitor on the same virtual channel sees every frame, in bus order, for the trace. Same
+seed, same trace, byte for byte.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+
+from gateway.assemble import build_core
+from gateway.codec import Codec, RxChecker
+from gateway.config import GatewayConfig
+from gateway.core import Controller, CycleRecord, GatewayCore
+from gateway.store import LatestValueStore
+
+_CHANNELS = itertools.count()
+
+
+@dataclass
+class LockstepResult:
+    """Everything a lockstep run produced."""
+
+    frames: list[can.Message]
+    records: list[CycleRecord]
+    truth: Any
+    core: GatewayCore
+    sim_s: float
+    wall_s: float
+    gateway_wall_s: float
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def realtime_factor(self) -> float:
+        """Simulated seconds per wall-clock second."""
+        return self.sim_s / self.wall_s if self.wall_s > 0 else float("inf")
+
+
+def run_lockstep(cfg: GatewayConfig, scenario: Any, plant_params: Any, seed: int = 0,
+                 controller: Controller | None = None, duration: float | None = None,
+                 record: Callable[[can.Message], None] | None = None,
+                 progress: Callable[[float, float], None] | None = None,
+                 hook: Callable[[float, GatewayCore, Any], None] | None = None) -> LockstepResult:
+    """Run `scenario` with the plant and the gateway in lockstep; return the run's data.
+
+    `record` receives every frame in bus order (a trace writer); `hook(t, core, plant)` is
+    called before each gateway cycle (fault injection in tests).
+    """
+    from sim.node import PlantNode
+
+    channel = f"quadgw-lockstep-{next(_CHANNELS)}"
+    opts = {"interface": "virtual", "channel": channel, "preserve_timestamps": True}
+    plant_bus, gw_bus, mon_bus = can.Bus(**opts), can.Bus(**opts), can.Bus(**opts)
+    try:
+        codec = Codec()
+        store = LatestValueStore(RxChecker(codec, cfg.logging.rate_limit_s))
+        core = build_core(cfg, codec, store, scenario.route, controller)
+        plant = PlantNode(plant_params, scenario, plant_bus, seed=seed)
+        period = core.period
+        end = scenario.duration_s if duration is None else duration
+        n = int(round(end / period))
+        frames: list[can.Message] = []
+        records: list[CycleRecord] = []
+        gw_wall = 0.0
+        t_start = time.perf_counter()
+        for k in range(1, n + 1):
+            t = round(k * period, 9)
+            plant.step_to(t)
+            w0 = time.perf_counter()
+            while (msg := gw_bus.recv(0)) is not None:
+                store.put(msg, t)
+            if hook is not None:
+                hook(t, core, plant)
+            for out in core.cycle(t):
+                gw_bus.send(out)
+            gw_wall += time.perf_counter() - w0
+            records.append(core.last)
+            while (msg := mon_bus.recv(0)) is not None:
+                frames.append(msg)
+                if record is not None:
+                    record(msg)
+            if progress is not None and k % 100 == 0:
+                progress(t, end)
+        wall = time.perf_counter() - t_start
+        return LockstepResult(frames, records, plant.truth, core, n * period, wall, gw_wall)
+    finally:
+        for bus in (plant_bus, gw_bus, mon_bus):
+            bus.shutdown()
