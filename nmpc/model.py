@@ -1,0 +1,332 @@
+"""Prediction model: the rigid direct-drive rear-drive quadricycle (Stano et al. 2024, §6.2).
+
+A full-car-in-pitch model built from the '2 on-board' equations of §3.2 with the §6.2
+simplifications (no differential internals, no half-shaft torsion) and both axles, so
+that front-wheel bump hits are predicted as well as rear ones:
+
+* sprung mass: longitudinal speed (eq 12 written for the whole body), heave (eq 5) and
+  pitch (ISO sign: positive nose down);
+* each corner FL, FR, RL, RR: hub longitudinal displacement relative to the body centre
+  of mass, whose bushing deflection ``dx + pitch*(h_s - R)`` loads the linear bushing of
+  eq 13 (hub balance eq 17); hub vertical displacement (eq 10) on a linear suspension
+  (eq 6, with the damper of eq 7 linearised);
+* tyre: radial and tangential spring-dampers on the effective road height ``w`` and slope
+  ``tan(beta)`` (eq 11; ``w_dot = v*tan(beta)``). Eq 11 gives the vertical force; its
+  elements reach the road through a frictionless roller (§3.2), so the resultant is
+  normal to the effective surface and the longitudinal force is ``-F_z*tan(beta)``. The
+  tyre never lifts off (linear);
+* rear wheels roll without slip; wheel spin inertia plus the motor rotor reflected
+  through the gear (``J_m*i^2``, split evenly, exact for the common mode) are lumped into
+  the rear hubs' longitudinal inertia; the drive force at each rear hub is
+  ``T_m*i*eta/(2*R_r)`` (open differential) and the body carries the reaction torque
+  ``-T_m*i*eta``; front wheels are undriven, their spin inertia an apparent mass (eq 16);
+* aerodynamic drag on the body (eq 14) and rolling resistance at each hub from its static
+  load (eq 15); forward travel is assumed;
+* motor torque: first-order lag on the total command, request plus correction (eq 27).
+
+Output: the sprung-mass longitudinal acceleration (eq 35). Vertical states are measured
+from the static equilibrium at rest on a flat road; gravity and the static preloads are
+written out, so that the tyre load in ``-F_z*tan(beta)`` is the total one.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from gateway.schema import rng
+
+FloatArray = NDArray[np.float64]
+
+CORNERS: tuple[str, ...] = ("FL", "FR", "RL", "RR")
+
+STATE_NAMES: tuple[str, ...] = (
+    "v",  # sprung-mass longitudinal speed [m/s]
+    "z_b",  # heave of the sprung-mass centre of mass, up positive [m]
+    "pitch",  # pitch angle, nose down positive [rad]
+    "z_b_dot",
+    "pitch_dot",
+    *(f"dx_{c}" for c in CORNERS),  # hub longitudinal position minus body's [m]
+    *(f"dx_dot_{c}" for c in CORNERS),
+    *(f"z_u_{c}" for c in CORNERS),  # hub vertical displacement, up positive [m]
+    *(f"z_u_dot_{c}" for c in CORNERS),
+    "T_m",  # applied motor torque [N m]
+)
+N_STATES = len(STATE_NAMES)
+
+IX_V = 0
+IX_ZB = 1
+IX_PITCH = 2
+IX_ZB_DOT = 3
+IX_PITCH_DOT = 4
+IX_DX = slice(5, 9)
+IX_DX_DOT = slice(9, 13)
+IX_ZU = slice(13, 17)
+IX_ZU_DOT = slice(17, 21)
+IX_TM = 21
+
+
+def _pos(default: float) -> Any:
+    return field(default=default, metadata=rng(0.0, None, positive=True))
+
+
+@dataclass(frozen=True)
+class ModelParams:
+    """Nominal vehicle (one occupant); SI units, motor torques at the motor shaft."""
+
+    mass_total: float = _pos(554.0)
+    mass_unsprung_front: float = _pos(18.0)  # per corner
+    mass_unsprung_rear: float = _pos(24.0)
+    wheelbase: float = _pos(1.686)
+    cg_to_front: float = _pos(0.96)  # a; b = wheelbase - a
+    cg_height: float = _pos(0.45)
+    pitch_inertia: float = _pos(300.0)  # sprung mass
+    radius_front: float = _pos(0.27)
+    radius_rear: float = _pos(0.28)
+    wheel_inertia_front: float = _pos(0.6)
+    wheel_inertia_rear: float = _pos(0.8)
+    motor_inertia: float = field(default=0.03, metadata=rng(0.0, None))
+    gear_ratio: float = _pos(9.23)
+    efficiency: float = field(default=0.95, metadata=rng(0.01, 1.0))
+    torque_min: float = field(default=-30.0, metadata=rng(None, 0.0))
+    torque_max: float = _pos(57.0)
+    pure_delay: float = field(default=0.100, metadata=rng(0.0, 1.0))
+    motor_lag: float = _pos(0.160)
+    air_density: float = _pos(1.2)
+    cda: float = field(default=0.90, metadata=rng(0.0, None))
+    roll_f0: float = field(default=0.012, metadata=rng(0.0, 0.5))
+    roll_f2: float = field(default=5e-6, metadata=rng(0.0, 0.01))
+    susp_stiffness_front: float = _pos(15e3)
+    susp_stiffness_rear: float = _pos(20e3)
+    susp_damping_front: float = field(default=1000.0, metadata=rng(0.0, None))
+    susp_damping_rear: float = field(default=1200.0, metadata=rng(0.0, None))
+    bush_stiffness_front: float = _pos(1.2e5)
+    bush_stiffness_rear: float = _pos(1.8e5)
+    bush_damping_front: float = field(default=600.0, metadata=rng(0.0, None))
+    bush_damping_rear: float = field(default=800.0, metadata=rng(0.0, None))
+    tyre_radial_stiffness_front: float = _pos(130e3)
+    tyre_radial_stiffness_rear: float = _pos(150e3)
+    tyre_radial_damping: float = field(default=150.0, metadata=rng(0.0, None))
+    tyre_tangential_stiffness: float = field(default=30e3, metadata=rng(0.0, None))
+    tyre_tangential_damping: float = field(default=50.0, metadata=rng(0.0, None))
+    gravity: float = _pos(9.81)
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            lo, hi = f.metadata.get("min"), f.metadata.get("max")
+            bad = not math.isfinite(value) or (lo is not None and value < lo)
+            bad = bad or (hi is not None and value > hi)
+            if bad or (f.metadata.get("positive") and value <= 0.0):
+                raise ValueError(f"ModelParams.{f.name}: invalid value {value!r}")
+        if not 0.0 < self.cg_to_front < self.wheelbase:
+            raise ValueError("ModelParams.cg_to_front must lie inside the wheelbase")
+        if self.mass_sprung <= 0.0:
+            raise ValueError("ModelParams: unsprung masses exceed the total mass")
+        if not self.cg_height > max(self.radius_front, self.radius_rear) * 0.5:
+            raise ValueError("ModelParams.cg_height is implausibly low")
+
+    # Derived quantities -------------------------------------------------------------
+    @property
+    def cg_to_rear(self) -> float:
+        """b, the distance from the centre of mass to the rear axle."""
+        return self.wheelbase - self.cg_to_front
+
+    @property
+    def mass_sprung(self) -> float:
+        return self.mass_total - 2.0 * (self.mass_unsprung_front + self.mass_unsprung_rear)
+
+    @property
+    def sprung_cg_to_front(self) -> float:
+        """a_s: the sprung mass alone (front hubs on the front axle, rear hubs on the rear)."""
+        moment = self.mass_total * self.cg_to_front - 2.0 * self.mass_unsprung_rear * self.wheelbase
+        return moment / self.mass_sprung
+
+    @property
+    def sprung_cg_height(self) -> float:
+        hubs = 2.0 * (self.mass_unsprung_front * self.radius_front
+                      + self.mass_unsprung_rear * self.radius_rear)
+        return (self.mass_total * self.cg_height - hubs) / self.mass_sprung
+
+    @property
+    def mass_equivalent(self) -> float:
+        """Translating mass plus rotating inertias reflected to the road (eq 37 denominator)."""
+        return (self.mass_total + 2.0 * self.wheel_inertia_front / self.radius_front**2
+                + (2.0 * self.wheel_inertia_rear + self.motor_inertia * self.gear_ratio**2)
+                / self.radius_rear**2)
+
+    def drive_force(self, torque: Any) -> Any:
+        """Total tractive force of a motor torque (both rear wheels)."""
+        return torque * self.gear_ratio * self.efficiency / self.radius_rear
+
+
+def _corner_table(p: ModelParams) -> dict[str, FloatArray]:
+    """Per-corner constants in CORNERS order."""
+    front, rear = (0, 1), (2, 3)
+
+    def per(fv: float, rv: float) -> FloatArray:
+        out = np.empty(4)
+        out[list(front)] = fv
+        out[list(rear)] = rv
+        return out
+
+    a_s = p.sprung_cg_to_front
+    b_s = p.wheelbase - a_s
+    fz0 = per(p.mass_total * p.gravity * p.cg_to_rear / (2.0 * p.wheelbase),
+              p.mass_total * p.gravity * p.cg_to_front / (2.0 * p.wheelbase))
+    m_u = per(p.mass_unsprung_front, p.mass_unsprung_rear)
+    radius = per(p.radius_front, p.radius_rear)
+    motor = 0.5 * p.motor_inertia * p.gear_ratio**2  # half the reflected rotor per rear hub
+    spin = per(p.wheel_inertia_front, p.wheel_inertia_rear + motor)
+    k_r = per(p.tyre_radial_stiffness_front, p.tyre_radial_stiffness_rear)
+    return {
+        "x": per(a_s, -b_s),  # corner position ahead of the sprung centre of mass
+        "lever": p.sprung_cg_height - radius,  # bushing height below the sprung CG
+        "m_u": m_u,
+        "m_hub": m_u + spin / radius**2,  # apparent longitudinal mass of the hub
+        "radius": radius,
+        "fz0": fz0,  # static tyre load
+        "fs0": fz0 - m_u * p.gravity,  # static suspension force
+        "delta0": fz0 / k_r,  # static tyre deflection
+        "k_s": per(p.susp_stiffness_front, p.susp_stiffness_rear),
+        "c_s": per(p.susp_damping_front, p.susp_damping_rear),
+        "k_x": per(p.bush_stiffness_front, p.bush_stiffness_rear),
+        "c_x": per(p.bush_damping_front, p.bush_damping_rear),
+        "k_r": k_r,
+        "drive": per(0.0, 0.5 * p.gear_ratio * p.efficiency / p.radius_rear),
+    }
+
+
+def rolling_resistance(v: Any, p: ModelParams) -> Any:
+    """Total rolling resistance force, eq 15 applied to the whole vehicle."""
+    return (p.roll_f0 + p.roll_f2 * v**2) * p.mass_total * p.gravity
+
+
+def drag(v: Any, p: ModelParams) -> Any:
+    """Aerodynamic drag, eq 14."""
+    return 0.5 * p.air_density * p.cda * v**2
+
+
+def reference_accel(torque_request: float, v: float, params: ModelParams) -> float:
+    """Flat-road acceleration from the driver's motor torque request (eq 37)."""
+    force = params.drive_force(torque_request) - rolling_resistance(v, params) - drag(v, params)
+    return float(force / params.mass_equivalent)
+
+
+def dynamics(x: Any, torque_cmd: Any, w: Any, tan_beta: Any, p: ModelParams) -> Any:
+    """State derivative (CasADi SX/MX): x (22), motor command, road w (4), tan(beta) (4)."""
+    c = _corner_table(p)
+    v, z_b, pitch, z_b_dot, pitch_dot = x[0], x[1], x[2], x[3], x[4]
+    t_m = x[IX_TM]
+    bush_body = []
+    susp = []
+    tyre_z = []
+    for i in range(4):
+        dx, dx_dot = x[IX_DX.start + i], x[IX_DX_DOT.start + i]
+        z_u, z_u_dot = x[IX_ZU.start + i], x[IX_ZU_DOT.start + i]
+        # eq 13: bushing force on the body (forward positive), deflection at hub height
+        defl = dx + pitch * c["lever"][i]
+        defl_dot = dx_dot + pitch_dot * c["lever"][i]
+        bush_body.append(c["k_x"][i] * defl + c["c_x"][i] * defl_dot)
+        # eq 6-7 (linear): suspension force, up on the body, down on the hub
+        travel = z_u - (z_b - c["x"][i] * pitch)
+        travel_dot = z_u_dot - (z_b_dot - c["x"][i] * pitch_dot)
+        susp.append(c["fs0"][i] + c["k_s"][i] * travel + c["c_s"][i] * travel_dot)
+        # eq 11: vertical tyre force from the radial and tangential elements
+        tb = tan_beta[i]
+        cos_b = 1.0 / ca.sqrt(1.0 + tb**2)
+        sin_b = tb * cos_b
+        k_t, c_t = p.tyre_tangential_stiffness, p.tyre_tangential_damping
+        delta = c["delta0"][i] + w[i] - z_u
+        delta_dot = v * tb - z_u_dot
+        tyre_z.append((c["k_r"][i] * cos_b - k_t * sin_b) * delta
+                      + (p.tyre_radial_damping * cos_b - c_t * sin_b) * delta_dot)
+    # eq 12 for the whole sprung mass
+    accel = (sum(bush_body) - drag(v, p)) / p.mass_sprung
+    roll_coef = p.roll_f0 + p.roll_f2 * v**2
+    dx_ddot = []
+    z_u_ddot = []
+    for i in range(4):
+        f_hub = (-bush_body[i] - tyre_z[i] * tan_beta[i] - roll_coef * c["fz0"][i]
+                 + c["drive"][i] * t_m)
+        dx_ddot.append(f_hub / c["m_hub"][i] - accel)  # eq 17, relative to the body
+        z_u_ddot.append((tyre_z[i] - susp[i]) / c["m_u"][i] - p.gravity)  # eq 10
+    z_b_ddot = sum(susp) / p.mass_sprung - p.gravity  # eq 5
+    pitch_moment = (-sum(c["x"][i] * susp[i] for i in range(4))
+                    - sum(bush_body[i] * c["lever"][i] for i in range(4))
+                    - p.gear_ratio * p.efficiency * t_m)
+    t_m_dot = (torque_cmd - t_m) / p.motor_lag  # eq 27
+    rates = [x[IX_DX_DOT.start + i] for i in range(4)]
+    vrates = [x[IX_ZU_DOT.start + i] for i in range(4)]
+    return ca.vertcat(accel, z_b_dot, pitch_dot, z_b_ddot, pitch_moment / p.pitch_inertia,
+                      *rates, *dx_ddot, *vrates, *z_u_ddot, t_m_dot)
+
+
+def body_accel(x: Any, p: ModelParams) -> Any:
+    """Output z of eq 35: sprung-mass longitudinal acceleration (CasADi SX/MX)."""
+    c = _corner_table(p)
+    force = 0
+    for i in range(4):
+        defl = x[IX_DX.start + i] + x[IX_PITCH] * c["lever"][i]
+        defl_dot = x[IX_DX_DOT.start + i] + x[IX_PITCH_DOT] * c["lever"][i]
+        force = force + c["k_x"][i] * defl + c["c_x"][i] * defl_dot
+    return (force - drag(x[IX_V], p)) / p.mass_sprung
+
+
+@functools.lru_cache(maxsize=16)
+def _steady_solver(p: ModelParams) -> tuple[ca.Function, FloatArray]:
+    """Residual of the quasi-steady equilibrium and its (constant) Jacobian's inverse."""
+    q = ca.SX.sym("q", 10)  # z_b, pitch, dx (4), z_u (4)
+    v = ca.SX.sym("v")
+    torque = ca.SX.sym("T")
+    x = ca.vertcat(v, q[0], q[1], 0, 0, q[2:6], ca.DM.zeros(4), q[6:10], ca.DM.zeros(4), torque)
+    xdot = dynamics(x, torque, ca.DM.zeros(4), ca.DM.zeros(4), p)
+    res = ca.vertcat(xdot[IX_ZB_DOT], xdot[IX_PITCH_DOT], xdot[IX_DX_DOT], xdot[IX_ZU_DOT])
+    fn = ca.Function("steady_res", [q, v, torque], [res])
+    jac = ca.Function("steady_jac", [q], [ca.jacobian(res, q)])
+    inv = np.linalg.inv(np.array(jac(np.zeros(10))))
+    return fn, inv
+
+
+def steady_state(v: float, torque: float, params: ModelParams | None = None) -> FloatArray:
+    """State at speed `v` on a flat road with motor torque `torque` applied and commanded.
+
+    The suspension and bushings sit at the static equilibrium under the steady forces
+    (load transfer included), all rates are zero and every mass shares the acceleration
+    ``reference_accel(torque, v)`` (zero when the torque balances the resistances).
+    """
+    p = params or ModelParams()
+    fn, inv = _steady_solver(p)
+    q = -inv @ np.array(fn(np.zeros(10), v, torque)).ravel()
+    x = np.zeros(N_STATES)
+    x[IX_V] = v
+    x[IX_ZB], x[IX_PITCH] = q[0], q[1]
+    x[IX_DX] = q[2:6]
+    x[IX_ZU] = q[6:10]
+    x[IX_TM] = torque
+    return x
+
+
+def suspension_travel(x: FloatArray, params: ModelParams | None = None) -> FloatArray:
+    """Suspension travel per corner, compression positive: z_u - z_b at the corner."""
+    pos = _corner_table(params or ModelParams())["x"]
+    return np.asarray(x[IX_ZU] - (x[IX_ZB] - pos * x[IX_PITCH]), dtype=np.float64)
+
+
+def with_suspension_travel(x: FloatArray, travel: FloatArray,
+                           travel_rate: FloatArray | None = None,
+                           params: ModelParams | None = None) -> FloatArray:
+    """Copy of `x` whose hub heights (and rates) give the measured travel; body kept."""
+    pos = _corner_table(params or ModelParams())["x"]
+    out = np.array(x, dtype=np.float64)
+    out[IX_ZU] = out[IX_ZB] - pos * out[IX_PITCH] + np.asarray(travel, dtype=np.float64)
+    if travel_rate is not None:
+        out[IX_ZU_DOT] = (out[IX_ZB_DOT] - pos * out[IX_PITCH_DOT]
+                          + np.asarray(travel_rate, dtype=np.float64))
+    return out

@@ -1,0 +1,229 @@
+"""The optimal control problem of eq 34 on the delay-extended variable-step grid.
+
+Delay handling. The powertrain answers a command after a pure delay D. The controller is
+given the total commands already sent but not yet applied (``pending``: one per loop
+period over D, oldest first; ``pending[0]`` reaches the motor now) and propagates the
+state through the delay with them before the optimised horizon starts at t = D. The road
+preview therefore starts at the current wheel positions and covers D plus the horizon:
+this is the paper's "preview supplied with an offset equal to the pure delay" (§6.2)
+made explicit, and the correction computed now acts from t = D.
+
+Time grid. D in loop periods, then the control steps (default four of 10 ms and four of
+50 ms: their sum is 0.24 s, although §6.2 calls the horizon 200 ms). Each interval is
+integrated with RK4 substeps no longer than ``substep``; the preview (eq 44) has one row
+per integration node from t = 0 to the end, columns w [m] at FL, FR, RL, RR then
+tan(beta) at FL, FR, RL, RR (linearly interpolated at RK4 midpoints).
+
+Cost (eq 34) as a Gauss-Newton residual r with J = 0.5*|r|^2: the acceleration error
+a - a_ref (eqs 35-37; a_ref from the driver's request at the current speed, constant over
+the horizon, eq 36) at every horizon node but the last weighted by sqrt(q_acc*h) with h
+the following substep (rectangle quadrature of the stage cost), the last one by
+sqrt(q_terminal); sqrt(r_du) times the change of correction, the first one measured from
+the previous applied correction; sqrt(r_u) times each correction. Decision variables: one
+piecewise-constant correction per control step, bounded by +-corr_max and by the motor
+limits on request plus correction (eq 38).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from gateway.schema import rng
+from nmpc.model import N_STATES, ModelParams, body_accel, drag, dynamics, rolling_resistance
+
+FloatArray = NDArray[np.float64]
+
+QP_SOLVERS = ("daqp", "qpoases", "osqp", "hpipm")
+
+
+@dataclass(frozen=True)
+class NmpcSettings:
+    """Controller settings (weights in SI: q per (m/s^2)^2 s, r per (N m)^2)."""
+
+    steps: tuple[float, ...] = (0.01,) * 4 + (0.05,) * 4
+    substep: float = field(default=0.01, metadata=rng(1e-4, 0.1))
+    iterations: int = field(default=1, metadata=rng(1, 50))
+    qp_solver: str = field(default="daqp", metadata={"choices": QP_SOLVERS})
+    q_acc: float = field(default=1.0, metadata=rng(0.0, 1e9))
+    q_terminal: float = field(default=0.01, metadata=rng(0.0, 1e9))
+    r_du: float = field(default=1e-5, metadata=rng(0.0, 1e9))
+    r_u: float = field(default=1e-7, metadata=rng(0.0, 1e9))
+    corr_max: float = field(default=15.0, metadata=rng(0.0, 100.0))
+    delay_s: float | None = field(default=None, metadata=rng(0.0, 1.0))
+    loop_dt: float = field(default=0.01, metadata=rng(1e-3, 0.1))
+    budget_ms: float = field(default=5.0, metadata=rng(1e-6, 1e4))
+    compile: bool = True
+    cache_dir: str | None = None
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                continue
+            lo, hi = f.metadata.get("min"), f.metadata.get("max")
+            if not math.isfinite(value) or (lo is not None and value < lo) or (
+                    hi is not None and value > hi):
+                raise ValueError(f"NmpcSettings.{f.name}: invalid value {value!r}")
+        if self.qp_solver not in QP_SOLVERS:
+            raise ValueError(f"NmpcSettings.qp_solver: one of {QP_SOLVERS}, got {self.qp_solver!r}")
+        if not self.steps or any(not (0.0 < s <= 1.0) for s in self.steps):
+            raise ValueError("NmpcSettings.steps: a non-empty list of steps in (0, 1] s")
+        if self.q_acc + self.q_terminal <= 0.0:
+            raise ValueError("NmpcSettings: q_acc and q_terminal cannot both be zero")
+
+    def delay(self, params: ModelParams) -> float:
+        """The pure delay the controller compensates (the vehicle's when not set)."""
+        return params.pure_delay if self.delay_s is None else self.delay_s
+
+    def n_pending(self, params: ModelParams) -> int:
+        """Commands in flight: the delay in loop periods."""
+        n = round(self.delay(params) / self.loop_dt)
+        if abs(n * self.loop_dt - self.delay(params)) > 1e-6:
+            raise ValueError("NmpcSettings: the delay must be a multiple of loop_dt")
+        return int(n)
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Integration nodes of the delay part and the horizon."""
+
+    sub_h: tuple[float, ...]  # length of each RK4 substep
+    sub_input: tuple[int, ...]  # index into [pending..., controls...] driving it
+    n_pending: int
+    n_controls: int
+    first_horizon_node: int
+    control_starts: FloatArray  # start times of the control steps, relative to t = D
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.sub_h) + 1
+
+    @property
+    def node_times(self) -> FloatArray:
+        return np.concatenate(([0.0], np.cumsum(self.sub_h)))
+
+
+def make_grid(settings: NmpcSettings, params: ModelParams) -> Grid:
+    """Substeps of the delay intervals then of the control steps."""
+    n_pend = settings.n_pending(params)
+    intervals = [settings.loop_dt] * n_pend + list(settings.steps)
+    sub_h: list[float] = []
+    sub_input: list[int] = []
+    first = 0
+    for k, h in enumerate(intervals):
+        if k == n_pend:
+            first = len(sub_h)
+        n_sub = max(1, math.ceil(h / settings.substep - 1e-9))
+        sub_h += [h / n_sub] * n_sub
+        sub_input += [k] * n_sub
+    starts = np.concatenate(([0.0], np.cumsum(settings.steps)[:-1]))
+    return Grid(tuple(sub_h), tuple(sub_input), n_pend, len(settings.steps), first, starts)
+
+
+@dataclass(frozen=True)
+class ParamLayout:
+    """Slices of the packed parameter vector p = [x0, preview, pending, T_req, u_prev]."""
+
+    n_nodes: int
+    n_pending: int
+
+    @property
+    def x0(self) -> slice:
+        return slice(0, N_STATES)
+
+    @property
+    def preview(self) -> slice:
+        return slice(N_STATES, N_STATES + 8 * self.n_nodes)
+
+    @property
+    def pending(self) -> slice:
+        start = self.preview.stop
+        return slice(start, start + self.n_pending)
+
+    @property
+    def torque_request(self) -> int:
+        return N_STATES + 8 * self.n_nodes + self.n_pending
+
+    @property
+    def prev_correction(self) -> int:
+        return self.torque_request + 1
+
+    @property
+    def size(self) -> int:
+        return self.torque_request + 2
+
+
+def _rk4(x: Any, cmd: Any, road0: Any, road1: Any, h: float, p: ModelParams) -> Any:
+    mid = 0.5 * (road0 + road1)
+
+    def f(xx: Any, rd: Any) -> Any:
+        return dynamics(xx, cmd, rd[0:4], rd[4:8], p)
+
+    k1 = f(x, road0)
+    k2 = f(x + 0.5 * h * k1, mid)
+    k3 = f(x + 0.5 * h * k2, mid)
+    k4 = f(x + h * k3, road1)
+    return x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+@dataclass(frozen=True)
+class Ocp:
+    """Symbolic OCP: decision U, packed parameters P, residual and prediction."""
+
+    grid: Grid
+    layout: ParamLayout
+    u: ca.SX
+    p: ca.SX
+    residual: ca.SX
+    states: ca.SX  # N_STATES x n_nodes
+    accel: ca.SX  # 1 x n_nodes
+
+
+def build_ocp(settings: NmpcSettings, params: ModelParams) -> Ocp:
+    """Single-shooting residual of eq 34 as CasADi SX expressions."""
+    grid = make_grid(settings, params)
+    layout = ParamLayout(grid.n_nodes, grid.n_pending)
+    u = ca.SX.sym("u", grid.n_controls)
+    p = ca.SX.sym("p", layout.size)
+    x = p[layout.x0]
+    road = ca.reshape(p[layout.preview], 8, grid.n_nodes)  # column k = node k (row-major rows)
+    pending = p[layout.pending]
+    t_req = p[layout.torque_request]
+    inputs = ca.vertcat(pending, t_req + u)
+    a_ref = (params.drive_force(t_req) - rolling_resistance(x[0], params)
+             - drag(x[0], params)) / params.mass_equivalent  # eq 37
+    states = [x]
+    for j, h in enumerate(grid.sub_h):
+        x = _rk4(x, inputs[grid.sub_input[j]], road[:, j], road[:, j + 1], h, params)
+        states.append(x)
+    accel = [body_accel(s, params) for s in states]
+    res = []
+    for j in range(grid.first_horizon_node, grid.n_nodes - 1):
+        res.append(math.sqrt(settings.q_acc * grid.sub_h[j]) * (accel[j] - a_ref))
+    res.append(math.sqrt(settings.q_terminal) * (accel[-1] - a_ref))
+    du = u - ca.vertcat(p[layout.prev_correction], u[:-1])
+    res.append(math.sqrt(settings.r_du) * du)
+    res.append(math.sqrt(settings.r_u) * u)
+    return Ocp(grid, layout, u, p, ca.vertcat(*res), ca.horzcat(*states), ca.horzcat(*accel))
+
+
+def correction_bounds(torque_request: float, settings: NmpcSettings, params: ModelParams,
+                      ) -> tuple[float, float]:
+    """Box of eq 38 intersected with +-corr_max; the correction box wins if they conflict."""
+    c = settings.corr_max
+    lo = min(max(params.torque_min - torque_request, -c), c)
+    hi = min(max(params.torque_max - torque_request, -c), c)
+    return lo, hi
+
+
+def shift_sequence(seq: FloatArray, starts: FloatArray, dt: float) -> FloatArray:
+    """Warm start: the old piecewise-constant sequence read at each step start + dt."""
+    idx = np.searchsorted(starts, starts + dt + 1e-9, side="right") - 1
+    return np.asarray(seq[np.minimum(idx, len(seq) - 1)], dtype=np.float64)
+
