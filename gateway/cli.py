@@ -17,6 +17,7 @@ from gateway.schema import ConfigError
 _SUBCOMMAND_MODULES = (
     "gateway.check_config",
     "gateway.logcmd",
+    "gateway.analyze",
 )
 
 

@@ -135,7 +135,11 @@ class VehicleConstants:
                 + self.j_motor * self.gear**2 / self.r_rear**2)
 
 
-def resistance_force(speed_mps: ArrayLike, vp: VehicleConstants = VehicleConstants()) -> FloatArray:
+DEFAULT_VEHICLE = VehicleConstants()
+"""The nominal car (defaults of `VehicleConstants`)."""
+
+
+def resistance_force(speed_mps: ArrayLike, vp: VehicleConstants = DEFAULT_VEHICLE) -> FloatArray:
     """F_roll + F_drag (eqs 14-15), opposing the motion (zero at standstill) [N]."""
     v = _arr(speed_mps)
     f_roll = (vp.f0 + vp.f2 * v * v) * vp.m_tot * vp.g * np.sign(v)
@@ -144,7 +148,7 @@ def resistance_force(speed_mps: ArrayLike, vp: VehicleConstants = VehicleConstan
 
 
 def reference_accel(torque_request_nm: ArrayLike, speed_mps: ArrayLike,
-                    vp: VehicleConstants = VehicleConstants()) -> FloatArray:
+                    vp: VehicleConstants = DEFAULT_VEHICLE) -> FloatArray:
     """Eq 37: (T_req gear eff / R_rear - F_roll - F_drag) / m_equiv [m/s^2].
 
     `torque_request_nm` is the driver's request at the motor (VCU_TorqueRequest, without the
@@ -157,7 +161,7 @@ def reference_accel(torque_request_nm: ArrayLike, speed_mps: ArrayLike,
 
 
 def reference_speed(torque_request_nm: ArrayLike, v0: float, dt: float = DT,
-                    vp: VehicleConstants = VehicleConstants()) -> FloatArray:
+                    vp: VehicleConstants = DEFAULT_VEHICLE) -> FloatArray:
     """Speed of the eq-37 reference vehicle from `v0` (Heun steps of dv/dt = a_ref(T, v))."""
     t = _arr(torque_request_nm)
     _nonempty(t, "reference_speed")
@@ -319,7 +323,7 @@ class KpiSignals:
     torque_request: FloatArray
     dt: float = DT
     cutoff_hz: float = DEFAULT_ACCEL_CUTOFF_HZ
-    vp: VehicleConstants = VehicleConstants()
+    vp: VehicleConstants = DEFAULT_VEHICLE
 
     def __post_init__(self) -> None:
         n = {len(self.accel_body), len(self.omega_fl), len(self.torque_request)}

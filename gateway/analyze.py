@@ -1,0 +1,381 @@
+"""`quadgw analyze`: decode CAN traces, rebuild the vehicle motion, compute the comfort KPIs.
+
+Pipeline: any trace python-can reads (`can.LogReader`) -> DBC decode with the codec's
+checks (bad frames counted by class, never fatal) -> every signal zero-order held onto a
+common 10 ms grid -> speed, acceleration and travelled distance from the front-left
+wheel -> road event and KPI window in travelled distance (`gateway.kpi`) -> KPIs. With two
+traces (passive, then controlled) the percent reduction of each KPI is reported too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from gateway import kpi
+from gateway.codec import Codec, Decoded
+from gateway.messages import PROTECTION_SIGNALS
+
+FloatArray = kpi.FloatArray
+Progress = Callable[[str], None]
+
+SIG_WHEEL_FL = "WheelSpeeds.WheelSpeedFL"
+SIG_ACCEL = "IMU_Accel.AccelLongitudinal"
+SIG_TORQUE_REQ = "VCU_TorqueRequest.TorqueRequest"
+SIG_CORRECTION = "GW_TorqueCorrection.TorqueCorrection"
+SIG_CORRECTION_ACTIVE = "GW_TorqueCorrection.CorrectionActive"
+SIG_SUSP = {c: f"SuspensionTravel.SuspTravel{c}" for c in ("FL", "FR", "RL", "RR")}
+
+PROGRESS_EVERY_FRAMES = 200_000
+
+
+class AnalysisError(ValueError):
+    """A trace that cannot be analysed (unreadable, or missing a required signal)."""
+
+
+@dataclass
+class DecodedTrace:
+    """The decoded samples of one trace: `series[Message.Signal] = (timestamps, values)`."""
+
+    path: Path
+    series: dict[str, tuple[FloatArray, FloatArray]]
+    frames: int
+    bad: Counter[str]
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def bad_total(self) -> int:
+        """Frames that failed a check (any class)."""
+        return sum(self.bad.values())
+
+
+def read_trace(path: str | Path, codec: Codec | None = None,
+               progress: Progress | None = None) -> DecodedTrace:
+    """Read and decode every frame of `path` (format from the extension, as python-can).
+
+    A read error part-way (a truncated or corrupt file) keeps the frames before it and
+    adds a warning; a file that cannot be opened at all raises `AnalysisError`.
+    """
+    p = Path(path)
+    codec = codec or Codec()
+    stamps: dict[str, list[float]] = {}
+    values: dict[str, dict[str, list[float]]] = {}
+    bad: Counter[str] = Counter()
+    warnings: list[str] = []
+    frames = 0
+    try:
+        reader = can.LogReader(p)
+    except (OSError, ValueError, NotImplementedError) as exc:
+        raise AnalysisError(f"{p}: cannot read trace: {exc}") from exc
+    try:
+        for msg in reader:
+            frames += 1
+            if progress is not None and frames % PROGRESS_EVERY_FRAMES == 0:
+                progress(f"analyze: {p.name}: {frames} frames read")
+            dec = codec.decode(msg)
+            if not isinstance(dec, Decoded):
+                bad[dec.kind.value] += 1
+                continue
+            stamps.setdefault(dec.name, []).append(float(msg.timestamp))
+            per = values.setdefault(dec.name, {})
+            for sig, val in dec.values.items():
+                if sig not in PROTECTION_SIGNALS:
+                    per.setdefault(sig, []).append(val)
+    except Exception as exc:  # a corrupt file: keep what was read
+        warnings.append(f"read stopped after {frames} frames: {exc!r}")
+    finally:
+        reader.stop()
+    series: dict[str, tuple[FloatArray, FloatArray]] = {}
+    for spec in codec.table:  # DBC order: by frame id, then signal position
+        if spec.name not in stamps:
+            continue
+        t = np.asarray(stamps[spec.name], dtype=np.float64)
+        order = np.argsort(t, kind="stable")
+        for sig in spec.signals:
+            if sig in values[spec.name]:
+                vals = np.asarray(values[spec.name][sig], dtype=np.float64)
+                series[f"{spec.name}.{sig}"] = (t[order], vals[order])
+    return DecodedTrace(p, series, frames, bad, warnings)
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Signals zero-order held on a uniform grid; `t` in seconds from the first frame."""
+
+    t: FloatArray
+    t0: float
+    columns: dict[str, FloatArray]
+
+
+def resample(trace: DecodedTrace, dt: float = kpi.DT) -> Grid:
+    """Zero-order hold of every series onto t0 + k dt (t0: the first decoded frame).
+
+    A grid point takes the last sample at or before it (1 us tolerance, so frames stamped
+    on the grid are not shifted by float rounding); before a signal's first sample its
+    first value is held backwards.
+    """
+    if not trace.series:
+        raise AnalysisError(f"{trace.path}: no decodable frame")
+    t0 = min(float(t[0]) for t, _ in trace.series.values())
+    t1 = max(float(t[-1]) for t, _ in trace.series.values())
+    n = math.floor((t1 - t0) / dt + 1e-6) + 1
+    t = np.arange(n, dtype=np.float64) * dt
+    columns: dict[str, FloatArray] = {}
+    for name in trace.series:
+        ts, vs = trace.series[name]
+        idx = np.searchsorted(ts - t0, t + 1e-6, side="right") - 1
+        columns[name] = vs[np.clip(idx, 0, len(vs) - 1)]
+    return Grid(t, t0, columns)
+
+
+
+
+@dataclass
+class TraceResult:
+    """One analysed trace: the grid, the derived motion, the event, the window, the KPIs."""
+
+    trace: DecodedTrace
+    grid: Grid
+    signals: kpi.KpiSignals
+    distance: FloatArray
+    speed: FloatArray
+    accel_wheel: FloatArray
+    accel_ref: FloatArray
+    event: kpi.RoadEvent | None
+    window: tuple[float, float]
+    kpis: dict[str, float]
+    warnings: list[str]
+
+    def column(self, name: str) -> FloatArray:
+        """A resampled signal, zeros if the trace does not carry it."""
+        col = self.grid.columns.get(name)
+        return col if col is not None else np.zeros_like(self.grid.t)
+
+    @property
+    def correction(self) -> FloatArray:
+        """The torque correction in force: TorqueCorrection while CorrectionActive [N m]."""
+        corr = self.column(SIG_CORRECTION)
+        if SIG_CORRECTION_ACTIVE in self.grid.columns:
+            corr = corr * (self.grid.columns[SIG_CORRECTION_ACTIVE] > 0.5)
+        return corr
+
+
+def analyze_trace(path: str | Path, event: kpi.RoadEvent | None = None,
+                  before_m: float = kpi.DEFAULT_WINDOW_BEFORE_M,
+                  after_m: float = kpi.DEFAULT_WINDOW_AFTER_M,
+                  cutoff_hz: float = kpi.DEFAULT_ACCEL_CUTOFF_HZ,
+                  vp: kpi.VehicleConstants = kpi.DEFAULT_VEHICLE,
+                  codec: Codec | None = None, progress: Progress | None = None) -> TraceResult:
+    """Read, decode, resample and evaluate one trace.
+
+    `event` None: located from the front suspension travels (`kpi.event_from_suspension`);
+    if none is found the whole trace is the window and a warning says so.
+    """
+    trace = read_trace(path, codec, progress)
+    warnings = list(trace.warnings)
+    grid = resample(trace)
+    for required in (SIG_WHEEL_FL, SIG_ACCEL):
+        if required not in grid.columns:
+            raise AnalysisError(f"{trace.path}: no valid {required} frame in the trace")
+    if SIG_TORQUE_REQ not in grid.columns:
+        warnings.append(f"no {SIG_TORQUE_REQ}: reference computed for 0 N m")
+    if len(grid.t) < 16:
+        raise AnalysisError(f"{trace.path}: trace too short ({len(grid.t)} samples of 10 ms)")
+    torque = grid.columns.get(SIG_TORQUE_REQ, np.zeros_like(grid.t))
+    signals = kpi.KpiSignals(grid.columns[SIG_ACCEL], grid.columns[SIG_WHEEL_FL], torque,
+                             kpi.DT, cutoff_hz, vp)
+    distance, speed = signals.distance, signals.speed
+    if event is None and all(SIG_SUSP[c] in grid.columns for c in ("FL", "FR")):
+        try:
+            event = kpi.event_from_suspension(distance, grid.columns[SIG_SUSP["FL"]],
+                                              grid.columns[SIG_SUSP["FR"]])
+        except kpi.EventNotFoundError as exc:
+            warnings.append(f"{exc}; using the whole trace as the KPI window")
+    elif event is None:
+        warnings.append("no front suspension travels to locate the event; "
+                        "using the whole trace as the KPI window")
+    if event is not None:
+        lo, hi = kpi.kpi_window(event, vp.wheelbase, before_m, after_m)
+        d0, d1 = float(distance[0]), float(distance[-1])
+        if lo < d0 or hi > d1:
+            warnings.append(f"KPI window {lo:.2f}-{hi:.2f} m clipped to the trace "
+                            f"({d0:.2f}-{d1:.2f} m)")
+        window = (max(lo, d0), min(hi, d1))
+    else:
+        window = (float(distance[0]), float(distance[-1]))
+    try:
+        kpis = kpi.compute_kpis(signals, window)
+    except ValueError as exc:
+        raise AnalysisError(f"{trace.path}: {exc}") from exc
+    return TraceResult(trace, grid, signals, distance, speed, signals.accel_wheel,
+                       kpi.reference_accel(torque, speed, vp), event, window, kpis, warnings)
+
+
+# --- output ------------------------------------------------------------------------------
+
+
+def _num(x: float) -> float | None:
+    return round(x, 6) if math.isfinite(x) else None
+
+
+def to_json(results: Sequence[TraceResult]) -> dict[str, Any]:
+    """The `--json` object: traces, per-trace windows, KPIs and (two traces) reductions."""
+    traces = []
+    for r in results:
+        traces.append({
+            "path": str(r.trace.path), "frames": r.trace.frames,
+            "bad_frames": dict(sorted(r.trace.bad.items())),
+            "duration_s": _num(float(r.grid.t[-1])), "distance_m": _num(float(r.distance[-1])),
+            "event_m": None if r.event is None else [_num(r.event.start_m), _num(r.event.end_m)],
+            "event_detected": bool(r.event is not None and r.event.detected),
+            "warnings": r.warnings})
+    out: dict[str, Any] = {
+        "traces": traces,
+        "window_m": [[_num(r.window[0]), _num(r.window[1])] for r in results],
+        "kpis": [{k: _num(v) for k, v in r.kpis.items()} for r in results],
+        "reduction_pct": None, "units": kpi.KPI_UNITS}
+    if len(results) == 2:
+        red = kpi.reduction_pct(results[0].kpis, results[1].kpis)
+        out["reduction_pct"] = {k: _num(v) for k, v in red.items()}
+    return out
+
+
+def format_table(results: Sequence[TraceResult], labels: Sequence[str]) -> str:
+    """The human-readable report: one line per trace, then one row per KPI."""
+    lines = []
+    for label, r in zip(labels, results, strict=True):
+        bad = f", bad {r.trace.bad_total} ({_bad_text(r.trace.bad)})" if r.trace.bad else ""
+        ev = "none (whole trace)" if r.event is None else (
+            f"{r.event.start_m:.2f}-{r.event.end_m:.2f} m "
+            f"{'detected' if r.event.detected else 'given'}")
+        lines.append(f"{label}: {r.trace.path} - {r.trace.frames} frames{bad}; "
+                     f"{r.grid.t[-1]:.1f} s, {r.distance[-1]:.1f} m")
+        lines.append(f"  event (front axle) {ev}; KPI window {r.window[0]:.2f}-"
+                     f"{r.window[1]:.2f} m")
+        lines.extend(f"  warning: {w}" for w in r.warnings)
+    head = f"{'KPI':<22}{'unit':<10}" + "".join(f"{lab:>12}" for lab in labels)
+    red = kpi.reduction_pct(results[0].kpis, results[1].kpis) if len(results) == 2 else {}
+    if red:
+        head += f"{'reduction':>12}"
+    lines += ["", head]
+    for key in kpi.KPI_KEYS:
+        row = f"{key:<22}{kpi.KPI_UNITS[key]:<10}" + "".join(
+            f"{r.kpis[key]:>12.4f}" for r in results)
+        if red:
+            row += f"{red[key]:>10.1f} %" if math.isfinite(red[key]) else f"{'n/a':>12}"
+        lines.append(row)
+    return "\n".join(lines)
+
+
+def _bad_text(bad: Counter[str]) -> str:
+    return ", ".join(f"{k} {v}" for k, v in sorted(bad.items()))
+
+
+def write_csv(result: TraceResult, path: str | Path) -> None:
+    """Every decoded signal on the grid (`Message.Signal` columns), with time and distance."""
+    names = list(result.grid.columns)
+    cols = [result.grid.t, result.distance] + [result.grid.columns[n] for n in names]
+    with Path(path).open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["time_s", "distance_m", *names])
+        for row in zip(*cols, strict=True):
+            w.writerow([f"{v:.9g}" for v in row])
+
+
+def csv_paths(path: str | Path, n: int) -> list[Path]:
+    """FILE for one trace; FILE_passive / FILE_controlled (same suffix) for two."""
+    p = Path(path)
+    if n == 1:
+        return [p]
+    return [p.with_name(f"{p.stem}_{tag}{p.suffix}") for tag in ("passive", "controlled")]
+
+
+# --- command line ------------------------------------------------------------------------
+
+
+def add_subparser(sub: Any) -> None:
+    """Register the `analyze` subcommand."""
+    p = sub.add_parser(
+        "analyze", help="comfort KPIs of one trace, or of a passive and a controlled trace",
+        description="Decode TRACE (any format python-can reads: candump .log, .asc, .blf, "
+                    ".mf4, .csv, .trc) with the DBC, resample every signal onto a 10 ms grid, "
+                    "rebuild speed, acceleration and travelled distance from the front-left "
+                    "wheel and compute the KPIs of eqs 45-48 against the eq-37 reference in "
+                    "the window from --window-before m ahead of the road event (front axle) "
+                    "to --window-after m past the rear axle leaving it. The event is given "
+                    "with --event-m or found in the front suspension travels. With TRACE2 "
+                    "(the controlled run; TRACE is then the passive one) the percent "
+                    "reduction of every KPI is printed too.")
+    p.add_argument("trace", metavar="TRACE", help="trace file (passive run if TRACE2 given)")
+    p.add_argument("trace2", metavar="TRACE2", nargs="?", help="controlled run to compare")
+    p.add_argument("--plot", metavar="FILE.png", help="write the Fig. 27 style plot")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--csv", metavar="FILE",
+                   help="write the resampled signals (two traces: FILE_passive, "
+                        "FILE_controlled)")
+    p.add_argument("--event-m", metavar="A:B", type=_event_arg,
+                   help="road event span in metres of travelled distance (front axle) "
+                        "instead of detecting it")
+    p.add_argument("--window-before", type=float, default=kpi.DEFAULT_WINDOW_BEFORE_M,
+                   metavar="M", help="window start ahead of the event (default 1 m)")
+    p.add_argument("--window-after", type=float, default=kpi.DEFAULT_WINDOW_AFTER_M,
+                   metavar="M", help="window end past the rear axle (default 3 m)")
+    p.add_argument("--accel-cutoff", type=float, default=kpi.DEFAULT_ACCEL_CUTOFF_HZ,
+                   metavar="HZ", help="low-pass of the wheel-speed acceleration (default 10)")
+    p.set_defaults(func=_run)
+
+
+def _event_arg(text: str) -> kpi.RoadEvent:
+    try:
+        return kpi.RoadEvent.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _run(args: argparse.Namespace) -> int:
+    def err(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    paths = [args.trace] + ([args.trace2] if args.trace2 else [])
+    labels = ["passive", "controlled"] if len(paths) == 2 else [Path(args.trace).name]
+    codec = Codec()
+    results = []
+    try:
+        for path in paths:
+            results.append(analyze_trace(
+                path, args.event_m, args.window_before, args.window_after, args.accel_cutoff,
+                codec=codec, progress=err))
+    except (AnalysisError, ValueError) as exc:
+        err(f"quadgw analyze: {exc}")
+        return 1
+    for label, r in zip(labels, results, strict=True):
+        if r.trace.bad:
+            err(f"analyze: {label}: {r.trace.bad_total} bad frames ({_bad_text(r.trace.bad)})")
+        for w in r.warnings:
+            err(f"analyze: {label}: warning: {w}")
+    if args.csv:
+        for r, out in zip(results, csv_paths(args.csv, len(results)), strict=True):
+            write_csv(r, out)
+            err(f"analyze: wrote {out}")
+    if args.plot:
+        from gateway.plot import plot_comparison
+
+        plot_comparison(results, args.plot, labels=["passive", "NMPC"][:len(results)]
+                        if len(results) == 2 else labels)
+        err(f"analyze: wrote {args.plot}")
+    if args.json:
+        print(json.dumps(to_json(results), indent=2, allow_nan=False))
+    else:
+        print(format_table(results, labels))
+    return 0
