@@ -15,7 +15,7 @@ import json
 import math
 import sys
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -60,13 +60,33 @@ class DecodedTrace:
         return sum(self.bad.values())
 
 
+def iter_frames(path: str | Path, warnings: list[str] | None = None) -> Iterator[can.Message]:
+    """Every frame of a trace file, in file order (python-can's `LogReader`).
+
+    A file that cannot be opened raises `AnalysisError`. A read error part-way (a
+    truncated or corrupt file) ends the iteration after the frames before it and, if
+    `warnings` is given, appends a line to it.
+    """
+    p = Path(path)
+    try:
+        reader = can.LogReader(p)
+    except (OSError, ValueError, NotImplementedError) as exc:
+        raise AnalysisError(f"{p}: cannot read trace: {exc}") from exc
+    count = 0
+    try:
+        for msg in reader:
+            count += 1
+            yield msg
+    except Exception as exc:  # a corrupt file: keep what was read
+        if warnings is not None:
+            warnings.append(f"read stopped after {count} frames: {exc!r}")
+    finally:
+        reader.stop()
+
+
 def read_trace(path: str | Path, codec: Codec | None = None,
                progress: Progress | None = None) -> DecodedTrace:
-    """Read and decode every frame of `path` (format from the extension, as python-can).
-
-    A read error part-way (a truncated or corrupt file) keeps the frames before it and
-    adds a warning; a file that cannot be opened at all raises `AnalysisError`.
-    """
+    """Read (`iter_frames`) and decode every frame of `path`; bad frames are only counted."""
     p = Path(path)
     codec = codec or Codec()
     stamps: dict[str, list[float]] = {}
@@ -74,28 +94,19 @@ def read_trace(path: str | Path, codec: Codec | None = None,
     bad: Counter[str] = Counter()
     warnings: list[str] = []
     frames = 0
-    try:
-        reader = can.LogReader(p)
-    except (OSError, ValueError, NotImplementedError) as exc:
-        raise AnalysisError(f"{p}: cannot read trace: {exc}") from exc
-    try:
-        for msg in reader:
-            frames += 1
-            if progress is not None and frames % PROGRESS_EVERY_FRAMES == 0:
-                progress(f"analyze: {p.name}: {frames} frames read")
-            dec = codec.decode(msg)
-            if not isinstance(dec, Decoded):
-                bad[dec.kind.value] += 1
-                continue
-            stamps.setdefault(dec.name, []).append(float(msg.timestamp))
-            per = values.setdefault(dec.name, {})
-            for sig, val in dec.values.items():
-                if sig not in PROTECTION_SIGNALS:
-                    per.setdefault(sig, []).append(val)
-    except Exception as exc:  # a corrupt file: keep what was read
-        warnings.append(f"read stopped after {frames} frames: {exc!r}")
-    finally:
-        reader.stop()
+    for msg in iter_frames(p, warnings):
+        frames += 1
+        if progress is not None and frames % PROGRESS_EVERY_FRAMES == 0:
+            progress(f"analyze: {p.name}: {frames} frames read")
+        dec = codec.decode(msg)
+        if not isinstance(dec, Decoded):
+            bad[dec.kind.value] += 1
+            continue
+        stamps.setdefault(dec.name, []).append(float(msg.timestamp))
+        per = values.setdefault(dec.name, {})
+        for sig, val in dec.values.items():
+            if sig not in PROTECTION_SIGNALS:
+                per.setdefault(sig, []).append(val)
     series: dict[str, tuple[FloatArray, FloatArray]] = {}
     for spec in codec.table:  # DBC order: by frame id, then signal position
         if spec.name not in stamps:

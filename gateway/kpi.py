@@ -183,7 +183,8 @@ def lowpass(x: ArrayLike, dt: float = DT, cutoff_hz: float = DEFAULT_ACCEL_CUTOF
 
     Running the filter both ways cancels its phase lag (the KPIs compare the signal with
     the reference sample by sample) and squares its magnitude: -6 dB at `cutoff_hz`,
-    -80 dB/decade above it. Edges are padded by odd reflection (filtfilt's default).
+    -80 dB/decade above it. Edges are padded by odd reflection over five cutoff periods
+    (longer than filtfilt's default), so a ramp passes unchanged up to the ends.
     """
     from scipy.signal import butter, filtfilt
 
@@ -194,7 +195,8 @@ def lowpass(x: ArrayLike, dt: float = DT, cutoff_hz: float = DEFAULT_ACCEL_CUTOF
     b, a = butter(2, cutoff_hz, btype="low", fs=1.0 / dt)
     if y.size <= 3 * max(len(a), len(b)):
         raise ValueError(f"signal too short to filter ({y.size} samples)")
-    return np.asarray(filtfilt(b, a, y), dtype=np.float64)
+    padlen = min(y.size - 1, max(3 * max(len(a), len(b)), round(5.0 / (cutoff_hz * dt))))
+    return np.asarray(filtfilt(b, a, y, padlen=padlen), dtype=np.float64)
 
 
 def wheel_speed(omega_fl: ArrayLike, dt: float = DT, cutoff_hz: float = DEFAULT_ACCEL_CUTOFF_HZ,
