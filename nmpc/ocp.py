@@ -128,7 +128,11 @@ def make_grid(settings: NmpcSettings, params: ModelParams) -> Grid:
 
 @dataclass(frozen=True)
 class ParamLayout:
-    """Slices of the packed parameter vector p = [x0, preview, pending, T_req, u_prev]."""
+    """Slices of the packed parameter vector.
+
+    p = [x0, preview (row-major), pending, T_req, u_prev, q_acc, q_terminal, r_du, r_u]:
+    the weights are parameters, so that one compiled function serves every tuning.
+    """
 
     n_nodes: int
     n_pending: int
@@ -155,8 +159,12 @@ class ParamLayout:
         return self.torque_request + 1
 
     @property
+    def weights(self) -> slice:
+        return slice(self.torque_request + 2, self.torque_request + 6)
+
+    @property
     def size(self) -> int:
-        return self.torque_request + 2
+        return self.torque_request + 6
 
 
 def _rk4(x: Any, cmd: Any, road0: Any, road1: Any, h: float, p: ModelParams) -> Any:
@@ -203,14 +211,20 @@ def build_ocp(settings: NmpcSettings, params: ModelParams) -> Ocp:
         x = _rk4(x, inputs[grid.sub_input[j]], road[:, j], road[:, j + 1], h, params)
         states.append(x)
     accel = [body_accel(s, params) for s in states]
+    sq = ca.sqrt(p[layout.weights])  # q_acc, q_terminal, r_du, r_u
     res = []
     for j in range(grid.first_horizon_node, grid.n_nodes - 1):
-        res.append(math.sqrt(settings.q_acc * grid.sub_h[j]) * (accel[j] - a_ref))
-    res.append(math.sqrt(settings.q_terminal) * (accel[-1] - a_ref))
+        res.append(sq[0] * math.sqrt(grid.sub_h[j]) * (accel[j] - a_ref))
+    res.append(sq[1] * (accel[-1] - a_ref))
     du = u - ca.vertcat(p[layout.prev_correction], u[:-1])
-    res.append(math.sqrt(settings.r_du) * du)
-    res.append(math.sqrt(settings.r_u) * u)
+    res.append(sq[2] * du)
+    res.append(sq[3] * u)
     return Ocp(grid, layout, u, p, ca.vertcat(*res), ca.horzcat(*states), ca.horzcat(*accel))
+
+
+def weight_vector(settings: NmpcSettings) -> FloatArray:
+    """The weights in the order of ParamLayout.weights."""
+    return np.array([settings.q_acc, settings.q_terminal, settings.r_du, settings.r_u])
 
 
 def correction_bounds(torque_request: float, settings: NmpcSettings, params: ModelParams,

@@ -1,0 +1,269 @@
+"""Real-time iteration of the eq 34 OCP: condensed single-shooting Gauss-Newton SQP.
+
+At construction the residual r(U, p) of `nmpc.ocp` (integration through the powertrain
+delay, then the horizon) is built as CasADi SX, together with H = J'J and g = J'r, and
+compiled to C through `gateway.casadi_build.compiled`; the box QP of each Gauss-Newton
+step is a CasADi conic built once. Both are evaluated through CasADi function buffers
+over preallocated numpy arrays, so a call allocates no DM. Each `solve` shifts the
+previous solution onto the new grid, runs `iterations` Gauss-Newton steps (1 by
+default: the real-time iteration) and returns the first correction.
+
+QP plugin: the 8-variable dense box QP alone, through a function buffer, on this machine
+(2 cores, loaded; median / p99 over 2000 calls): daqp 0.006 / 0.011 ms, hpipm 0.017 /
+0.033 ms, osqp 0.017 / 0.035 ms (ADMM, 1e-7 accuracy), qpoases 0.027 / 0.076 ms (prints
+its banner on construction). The whole RTI step is in `nmpc.bench` figures below.
+daqp (dual active set, exact on a box QP, no output) is the default.
+
+Failures never raise: a non-finite input or output, a QP failure, an exception or a solve
+over `budget_ms` give correction 0 with ok False and a status naming the reason, reset
+the warm start, count the reason in `failures` and log one line per reason per 5 s on
+the "quadgw.nmpc" logger. The returned sequence is clipped to the box as a final guard.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, cast
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gateway.casadi_build import compiled
+from nmpc.model import N_STATES, ModelParams
+from nmpc.ocp import (
+    NmpcSettings,
+    Ocp,
+    build_ocp,
+    correction_bounds,
+    shift_sequence,
+    weight_vector,
+)
+
+__all__ = ["NmpcSettings", "RtiController", "SolveResult"]
+
+FloatArray = NDArray[np.float64]
+_LOG = logging.getLogger("quadgw.nmpc")
+LOG_INTERVAL_S = 5.0
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """Outcome of one controller call; `correction` is the one to apply now [N m]."""
+
+    correction: float
+    sequence: FloatArray
+    ok: bool
+    status: str
+    iterations: int
+    solve_time_ms: float
+    cost: float
+
+
+class _Failure(Exception):
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(detail or reason)
+        self.reason = reason
+
+
+class _Buffered:
+    """A CasADi function bound to preallocated numpy inputs and outputs."""
+
+    def __init__(self, fn: ca.Function) -> None:
+        self.fn = fn
+        self.args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self.res = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        self.buf, self.eval = fn.buffer()
+        bind: Any = self.buf  # the stub asks for a size argument the binding refuses
+        for i, a in enumerate(self.args):
+            bind.set_arg(i, memoryview(cast(Any, a)))
+        for i, r in enumerate(self.res):
+            bind.set_res(i, memoryview(cast(Any, r)))
+
+    def success(self) -> bool:
+        return bool(self.buf.stats().get("success", False))
+
+
+def qp_options(name: str, n: int) -> dict[str, Any]:
+    """Quiet, exact-enough settings for the small dense box QP."""
+    if name == "qpoases":
+        return {"printLevel": "none", "sparse": False, "error_on_fail": False}
+    if name == "osqp":
+        return {"osqp": {"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7, "polish": True},
+                "error_on_fail": False}
+    if name == "hpipm":  # one stage, every variable a 'state' with box bounds
+        return {"N": 0, "nx": [n], "nu": [0], "ng": [0], "error_on_fail": False}
+    return {"error_on_fail": False}
+
+
+class RtiController:
+    """Road-preview NMPC torque correction (real-time iteration, warm started)."""
+
+    def __init__(self, settings: NmpcSettings | None = None,
+                 params: ModelParams | None = None, ocp: Ocp | None = None) -> None:
+        self.settings = settings or NmpcSettings()
+        self.params = params or ModelParams()
+        self.ocp = ocp or build_ocp(self.settings, self.params)
+        o, s = self.ocp, self.settings
+        n = o.grid.n_controls
+        jac = ca.jacobian(o.residual, o.u)
+        gn = ca.Function("quadgw_nmpc_gn", [o.u, o.p],
+                         [o.residual, ca.densify(ca.mtimes(jac.T, jac)),
+                          ca.densify(ca.mtimes(jac.T, o.residual))])
+        res = ca.Function("quadgw_nmpc_res", [o.u, o.p], [o.residual])
+        cache = Path(s.cache_dir) if s.cache_dir else None
+        self._gn = _Buffered(compiled(gn, cache, s.compile))
+        self._res = _Buffered(compiled(res, cache, s.compile))
+        self._predict = ca.Function("quadgw_nmpc_predict", [o.u, o.p], [o.states, o.accel])
+        qp = ca.conic("quadgw_nmpc_qp", s.qp_solver,
+                      {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity(0, n)},
+                      qp_options(s.qp_solver, n))
+        self._qp = _Buffered(qp)
+        self._qp_step: Callable[[FloatArray, FloatArray, FloatArray, FloatArray],
+                                tuple[FloatArray, bool]] = self._solve_qp
+        self._times = o.grid.node_times
+        self._starts = o.grid.control_starts
+        self._weights = weight_vector(s)
+        self._u = np.zeros(n)
+        self.failures: dict[str, int] = {}
+        self._last_log: dict[str, float] = {}
+
+    # Shapes ---------------------------------------------------------------------------
+    def preview_times(self) -> FloatArray:
+        """Times [s] from now of the preview rows (every integration node)."""
+        return self._times.copy()
+
+    @property
+    def preview_shape(self) -> tuple[int, int]:
+        return (len(self._times), 8)
+
+    @property
+    def n_pending(self) -> int:
+        return self.ocp.grid.n_pending
+
+    @property
+    def n_controls(self) -> int:
+        return self.ocp.grid.n_controls
+
+    def reset(self) -> None:
+        """Forget the warm start (the next solve starts from a zero correction)."""
+        self._u[:] = 0.0
+
+    # Evaluation helpers ----------------------------------------------------------------
+    def _pack(self, out: FloatArray, x0: ArrayLike, preview: ArrayLike, pending: ArrayLike,
+              torque_request: float, prev_correction: float) -> None:
+        lay = self.ocp.layout
+        x = np.asarray(x0, dtype=np.float64)
+        road = np.asarray(preview, dtype=np.float64)
+        pend = np.asarray(pending, dtype=np.float64)
+        if x.shape != (N_STATES,) or road.shape != self.preview_shape or (
+                pend.shape != (self.n_pending,)):
+            raise _Failure("bad_shape", f"x0 {x.shape}, preview {road.shape}, "
+                                        f"pending {pend.shape}")
+        out[lay.x0] = x
+        out[lay.preview] = road.ravel()
+        out[lay.pending] = pend
+        out[lay.torque_request] = torque_request
+        out[lay.prev_correction] = prev_correction
+        out[lay.weights] = self._weights
+        if not np.isfinite(out).all():
+            raise _Failure("nan_input")
+
+    def cost(self, sequence: ArrayLike, x0: ArrayLike, preview: ArrayLike, pending: ArrayLike,
+             torque_request: float, prev_correction: float = 0.0) -> float:
+        """J of eq 34 for a correction sequence (raises ValueError on bad shapes)."""
+        p = np.zeros(self.ocp.layout.size)
+        try:
+            self._pack(p, x0, preview, pending, torque_request, prev_correction)
+        except _Failure as exc:
+            raise ValueError(str(exc)) from None
+        self._res.args[0][:] = np.asarray(sequence, dtype=np.float64)
+        self._res.args[1][:] = p
+        self._res.eval()
+        return 0.5 * float(self._res.res[0] @ self._res.res[0])
+
+    def predict(self, sequence: ArrayLike, x0: ArrayLike, preview: ArrayLike, pending: ArrayLike,
+                torque_request: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Predicted node times, states (n_nodes x 22) and body acceleration (n_nodes)."""
+        p = np.zeros(self.ocp.layout.size)
+        try:
+            self._pack(p, x0, preview, pending, torque_request, 0.0)
+        except _Failure as exc:
+            raise ValueError(str(exc)) from None
+        states, accel = self._predict(np.asarray(sequence, dtype=np.float64), p)
+        return self.preview_times(), np.array(states).T, np.array(accel).ravel()
+
+    def bounds(self, torque_request: float) -> tuple[float, float]:
+        """Box on every correction for this request (eq 38 and +-corr_max)."""
+        return correction_bounds(torque_request, self.settings, self.params)
+
+    def _solve_qp(self, h: FloatArray, g: FloatArray, lb: FloatArray, ub: FloatArray,
+                  ) -> tuple[FloatArray, bool]:
+        qp = self._qp
+        qp.args[0][:] = h
+        qp.args[1][:] = g
+        qp.args[5][:] = lb
+        qp.args[6][:] = ub
+        qp.eval()
+        return qp.res[0], qp.success()
+
+    # The real-time iteration -----------------------------------------------------------
+    def solve(self, x0: ArrayLike, preview: ArrayLike, pending: ArrayLike,
+              torque_request: float, prev_correction: float = 0.0) -> SolveResult:
+        """One controller step; never raises (see the module docstring)."""
+        t0 = time.perf_counter()
+        done = 0
+        try:
+            gn = self._gn
+            self._pack(gn.args[1], x0, preview, pending, torque_request, prev_correction)
+            lo, hi = self.bounds(float(torque_request))
+            u = np.clip(shift_sequence(self._u, self._starts, self.settings.loop_dt), lo, hi)
+            for _ in range(self.settings.iterations):
+                gn.args[0][:] = u
+                gn.eval()
+                if not (np.isfinite(gn.res[1]).all() and np.isfinite(gn.res[2]).all()):
+                    raise _Failure("nan_output", "non-finite Gauss-Newton matrices")
+                du, success = self._qp_step(gn.res[1], gn.res[2], lo - u, hi - u)
+                if not success:
+                    raise _Failure("qp_failure")
+                if not np.isfinite(du).all():
+                    raise _Failure("nan_output", "non-finite QP step")
+                u = np.clip(u + du, lo, hi)
+                done += 1
+            self._res.args[0][:] = u
+            self._res.args[1][:] = gn.args[1]
+            self._res.eval()
+            cost = 0.5 * float(self._res.res[0] @ self._res.res[0])
+            if not np.isfinite(cost):
+                raise _Failure("nan_output", "non-finite cost")
+            elapsed = (time.perf_counter() - t0) * 1e3
+            if elapsed > self.settings.budget_ms:
+                raise _Failure("budget", f"{elapsed:.3f} ms > {self.settings.budget_ms} ms")
+        except _Failure as exc:
+            return self._fail(exc.reason, str(exc), done, t0)
+        except Exception as exc:  # the control loop must survive anything
+            return self._fail("exception", f"{type(exc).__name__}: {exc}", done, t0)
+        self._u[:] = u
+        seq = u.copy()
+        seq.flags.writeable = False
+        return SolveResult(float(seq[0]), seq, True, "ok", done,
+                           (time.perf_counter() - t0) * 1e3, cost)
+
+    def _fail(self, reason: str, detail: str, done: int, t0: float) -> SolveResult:
+        self.reset()
+        count = self.failures.get(reason, 0) + 1
+        self.failures[reason] = count
+        now = time.monotonic()
+        last = self._last_log.get(reason)
+        if last is None or now - last >= LOG_INTERVAL_S:
+            self._last_log[reason] = now
+            _LOG.warning("NMPC solve failed (%s: %s); correction 0, warm start reset "
+                         "(%d times)", reason, detail, count)
+        seq = np.zeros(self.n_controls)
+        seq.flags.writeable = False
+        return SolveResult(0.0, seq, False, reason, done, (time.perf_counter() - t0) * 1e3,
+                           float("nan"))
