@@ -30,7 +30,7 @@ DEFAULT_ACCEL_CUTOFF_HZ = 10.0
 DEFAULT_WINDOW_BEFORE_M = 1.0
 DEFAULT_WINDOW_AFTER_M = 3.0
 DEFAULT_EVENT_THRESHOLD_MM = 3.0
-DEFAULT_BASELINE_S = 0.2
+DEFAULT_BASELINE_S = 0.05
 DEFAULT_MAX_EVENT_M = 1.0
 
 FloatArray = NDArray[np.float64]
@@ -264,10 +264,13 @@ def event_from_suspension(distance: ArrayLike, travel_fl: ArrayLike, travel_fr: 
 
     Start: the first sample, while the car moves faster than `min_speed_mps`, at which FL
     or FR deviates by more than `threshold_mm` from its median over the preceding
-    `baseline_s` (a short causal median: the slow pitch of a torque change stays inside
-    the band, the fast compression of a bump does not). End: the first later sample at
-    which both front travels are back within the threshold of those pre-event medians,
-    capped at `max_event_m` after the start. Raises `EventNotFoundError` if none is found.
+    `baseline_s`, for two samples in a row (a single-sample glitch is not an event). The
+    short causal median separates by rate: the pitch of a full torque release through the
+    160 ms motor lag (about 12 mm, 55 mm/s at most) stays within 2 mm of a 50 ms median,
+    a bump compresses the suspension by several mm within that time at any speed above
+    about 2 m/s. End: the first later sample at which both front travels are back within
+    the threshold of the medians before the start, capped at `max_event_m` after the
+    start. Raises `EventNotFoundError` if no sample qualifies.
     """
     d = _arr(distance)
     x = np.vstack([_arr(travel_fl), _arr(travel_fr)])
@@ -280,7 +283,8 @@ def event_from_suspension(distance: ArrayLike, travel_fl: ArrayLike, travel_fr: 
     base = np.median(windows, axis=2)  # base[:, j] is the median of x[:, j : j + n_base]
     dev = np.max(np.abs(x[:, n_base:] - base), axis=0)
     speed = np.gradient(d, dt)[n_base:]
-    hits = np.flatnonzero((dev > threshold_mm) & (speed > min_speed_mps))
+    above = (dev > threshold_mm) & (speed > min_speed_mps)
+    hits = np.flatnonzero(above[:-1] & above[1:])
     if hits.size == 0:
         raise EventNotFoundError(
             f"no front suspension travel left its {baseline_s:g} s median by more than "

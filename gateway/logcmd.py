@@ -103,11 +103,11 @@ def record_bus(open_bus: Callable[[], can.BusABC], recorder: TraceRecorder,
                 bus = None
                 _wait(stop, next(delays), deadline, clock)
                 continue
-            if msg is None:
-                continue
-            if delays is not None:
+            if delays is not None:  # a receive without error: the link is back
                 _LOG.warning(kv("link up again", outage=stats.outages))
                 delays = None
+            if msg is None:
+                continue
             recorder.record(msg)
             stats.received += 1
     finally:

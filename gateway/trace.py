@@ -72,7 +72,10 @@ class TraceRecorder(can.Listener):
     # --- producer side (any thread, never blocks) ---
 
     def record(self, msg: can.Message) -> bool:
-        """Queue `msg` for writing; False (and counted in `dropped`) if full or stopped."""
+        """Queue `msg` for writing; False (and counted in `dropped`) if full or stopped.
+
+        The message is written later by reference: do not modify it after recording.
+        """
         if not self._closed:
             try:
                 self._queue.put_nowait(msg)

@@ -148,10 +148,16 @@ def test_travelled_distance() -> None:
 
 
 def _travels(n: int, k_bump: int, pitch: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Front travels: a 12 mm torque-release pitch at sample 100 (160 ms lag into a 2 Hz,
+    0.3-damped body mode, as the plant's), then a bump at `k_bump`."""
+    from scipy.signal import lsim
+
+    t = np.arange(n) * DT
     x = np.zeros(n)
-    if pitch:  # 10 mm of slow pitch over 0.5 s, as a torque release would cause
-        x[100:150] = np.linspace(0.0, 10.0, 50)
-        x[150:] = 10.0
+    if pitch:
+        wn, zeta = 2 * np.pi * 2.0, 0.3
+        lagged = np.where(t > 1.0, 12.0 * (1 - np.exp(-(t - 1.0) / 0.16)), 0.0)
+        x = lsim(([wn**2], [1, 2 * zeta * wn, wn**2]), lagged, t)[1]
     bump = np.zeros(n)
     bump[k_bump:k_bump + 4] = [8.0, 18.0, 12.0, 4.0]
     return x + bump, x + 0.9 * bump
@@ -181,6 +187,7 @@ def test_no_event_raises() -> None:
     d = np.arange(n) * 0.08
     fl, fr = _travels(n, 0, pitch=True)
     fl[:4] = fr[:4] = 0.0
+    fl[250] += 6.0  # a one-sample glitch is no event
     with pytest.raises(kpi.EventNotFoundError, match="--event-m"):
         kpi.event_from_suspension(d, fl, fr)
     # a bump while standing still is not a road event either
