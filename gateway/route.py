@@ -1,0 +1,280 @@
+"""The surveyed route map and the local geodesy shared by the gateway and the plant.
+
+A `RouteMap` is a polyline in a local east/north frame about a base point, with a station
+(travelled distance) and the surveyed road height of the left and right wheel tracks at
+each vertex. It is stored as CSV::
+
+    # base_lat_deg=51.2431000 base_lon_deg=-0.5895000
+    station_m,east_m,north_m,z_left_m,z_right_m
+    0.0,0.0,0.0,0.0,0.0
+    ...
+
+Geodesy: WGS-84; east/north are the coordinates of the point's orthographic projection on
+the tangent plane at the base point (a flat-earth frame). Forward and inverse are exact for
+points on the ellipsoid (inverse: the ellipsoid point on the plane normal, a quadratic, then
+ECEF -> geodetic by fixed-point iteration), so a round trip is sub-micrometre and the frame
+differs from the true surface distances by under 1 mm within about 3 km of the base point.
+Latitude and longitude are exchanged in minutes, the unit of the VBOX CAN frames.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+# WGS-84 ellipsoid (NIMA TR8350.2).
+WGS84_A = 6378137.0
+WGS84_F = 1.0 / 298.257223563
+WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
+WGS84_B = WGS84_A * (1.0 - WGS84_F)
+
+COLUMNS = ("station_m", "east_m", "north_m", "z_left_m", "z_right_m")
+_GEODETIC_ITERATIONS = 4
+
+FloatArray = NDArray[np.float64]
+
+
+class RouteError(ValueError):
+    """A route map is malformed; the message names the file (or 'route') and the problem."""
+
+
+def _frozen(values: ArrayLike, name: str, source: str) -> FloatArray:
+    arr = np.array(values, dtype=np.float64)
+    if arr.ndim != 1:
+        raise RouteError(f"{source}: {name} must be one-dimensional, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise RouteError(f"{source}: {name} has a non-finite value")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class RouteMap:
+    """Surveyed route: stations, local east/north polyline and left/right road heights."""
+
+    station: FloatArray
+    east: FloatArray
+    north: FloatArray
+    z_left: FloatArray
+    z_right: FloatArray
+    base_lat_deg: float
+    base_lon_deg: float
+    source: str = "route"
+
+    def __post_init__(self) -> None:
+        src = self.source
+        for name in ("station", "east", "north", "z_left", "z_right"):
+            object.__setattr__(self, name, _frozen(getattr(self, name), name, src))
+        n = self.station.size
+        if n < 2:
+            raise RouteError(f"{src}: a route needs at least 2 points, got {n}")
+        for name in ("east", "north", "z_left", "z_right"):
+            if getattr(self, name).size != n:
+                raise RouteError(f"{src}: column {name} has {getattr(self, name).size} values, "
+                                 f"station has {n}")
+        steps = np.diff(self.station)
+        if np.any(steps <= 0.0):
+            i = int(np.argmax(steps <= 0.0))
+            raise RouteError(f"{src}: stations must increase strictly (row {i + 2}: "
+                             f"{self.station[i + 1]:g} after {self.station[i]:g})")
+        if not (math.isfinite(self.base_lat_deg) and -90.0 < self.base_lat_deg < 90.0):
+            raise RouteError(f"{src}: base_lat_deg must be in (-90, 90), got {self.base_lat_deg}")
+        if not (math.isfinite(self.base_lon_deg) and -180.0 <= self.base_lon_deg <= 180.0):
+            raise RouteError(f"{src}: base_lon_deg must be in [-180, 180], "
+                             f"got {self.base_lon_deg}")
+        seg = np.hypot(np.diff(self.east), np.diff(self.north))
+        if np.any(seg <= 0.0):
+            raise RouteError(f"{src}: two consecutive points coincide (row "
+                             f"{int(np.argmax(seg <= 0.0)) + 2})")
+
+    # ---- file I/O ---------------------------------------------------------------------
+    @classmethod
+    def load(cls, path: str | Path) -> RouteMap:
+        """Read a route CSV (base point header line, column header, rows)."""
+        src = str(path)
+        try:
+            lines = Path(path).read_text(encoding="utf-8").splitlines()
+        except OSError as exc:
+            raise RouteError(f"{src}: cannot read ({exc.strerror})") from exc
+        base: dict[str, float] = {}
+        header: list[str] | None = None
+        rows: list[list[float]] = []
+        for lineno, raw in enumerate(lines, start=1):
+            line = raw.strip()
+            if not line:
+                continue
+            if line.startswith("#"):
+                for item in line[1:].split():
+                    key, sep, val = item.partition("=")
+                    if sep and key in ("base_lat_deg", "base_lon_deg"):
+                        try:
+                            base[key] = float(val)
+                        except ValueError as exc:
+                            raise RouteError(f"{src}:{lineno}: {key} is not a number: "
+                                             f"{val!r}") from exc
+                continue
+            cells = [c.strip() for c in line.split(",")]
+            if header is None:
+                header = cells
+                if tuple(header) != COLUMNS:
+                    raise RouteError(f"{src}:{lineno}: expected the columns "
+                                     f"{','.join(COLUMNS)}, got {line!r}")
+                continue
+            if len(cells) != len(COLUMNS):
+                raise RouteError(f"{src}:{lineno}: expected {len(COLUMNS)} values, "
+                                 f"got {len(cells)}")
+            try:
+                rows.append([float(c) for c in cells])
+            except ValueError as exc:
+                raise RouteError(f"{src}:{lineno}: not a number in {line!r}") from exc
+        for key in ("base_lat_deg", "base_lon_deg"):
+            if key not in base:
+                raise RouteError(f"{src}: missing '# {key}=...' header line")
+        if header is None:
+            raise RouteError(f"{src}: missing the column header {','.join(COLUMNS)}")
+        data = np.array(rows, dtype=np.float64).reshape(-1, len(COLUMNS))
+        return cls(data[:, 0], data[:, 1], data[:, 2], data[:, 3], data[:, 4],
+                   base["base_lat_deg"], base["base_lon_deg"], source=src)
+
+    def save(self, path: str | Path) -> None:
+        """Write the route CSV (millimetre resolution for positions, 0.1 mm for heights)."""
+        out = [f"# base_lat_deg={self.base_lat_deg:.9f} base_lon_deg={self.base_lon_deg:.9f}",
+               ",".join(COLUMNS)]
+        for s, e, n, zl, zr in zip(self.station, self.east, self.north, self.z_left,
+                                   self.z_right, strict=True):
+            out.append(f"{s:.4f},{e:.4f},{n:.4f},{zl:.5f},{zr:.5f}")
+        Path(path).write_text("\n".join(out) + "\n", encoding="utf-8")
+
+    # ---- geometry on the polyline -----------------------------------------------------
+    @property
+    def length_m(self) -> float:
+        """Station range covered by the map."""
+        return float(self.station[-1] - self.station[0])
+
+    def position(self, station: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """East and north of the polyline point at `station` (clamped to the ends)."""
+        s = np.asarray(station, dtype=np.float64)
+        return (np.interp(s, self.station, self.east), np.interp(s, self.station, self.north))
+
+    def heights(self, station: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Surveyed left and right track heights at `station` (linear, held at the ends)."""
+        s = np.asarray(station, dtype=np.float64)
+        return (np.interp(s, self.station, self.z_left), np.interp(s, self.station, self.z_right))
+
+    def heading_deg(self, station: float) -> float:
+        """Direction of travel at `station`, degrees clockwise from north in [0, 360)."""
+        i = int(np.clip(np.searchsorted(self.station, station) - 1, 0, self.station.size - 2))
+        de, dn = self.east[i + 1] - self.east[i], self.north[i + 1] - self.north[i]
+        return math.degrees(math.atan2(de, dn)) % 360.0
+
+    def project(self, east: float, north: float, near_station: float | None = None,
+                window_m: float = 50.0) -> tuple[float, float]:
+        """Station of the nearest polyline point and signed lateral offset (left positive).
+
+        With `near_station`, only segments within `window_m` of it are searched (the
+        localiser's cheap path); otherwise the whole polyline is.
+        """
+        lo, hi = 0, self.station.size - 1
+        if near_station is not None:
+            lo = max(int(np.searchsorted(self.station, near_station - window_m)) - 1, 0)
+            hi = min(int(np.searchsorted(self.station, near_station + window_m)) + 1,
+                     self.station.size - 1)
+            hi = max(hi, lo + 1)
+        e0, n0 = self.east[lo:hi], self.north[lo:hi]
+        de, dn = self.east[lo + 1:hi + 1] - e0, self.north[lo + 1:hi + 1] - n0
+        seg2 = de * de + dn * dn
+        t = np.clip(((east - e0) * de + (north - n0) * dn) / seg2, 0.0, 1.0)
+        pe, pn = e0 + t * de, n0 + t * dn
+        d2 = (east - pe) ** 2 + (north - pn) ** 2
+        k = int(np.argmin(d2))
+        i = lo + k
+        station = float(self.station[i] + t[k] * (self.station[i + 1] - self.station[i]))
+        cross = de[k] * (north - n0[k]) - dn[k] * (east - e0[k])
+        lateral = math.copysign(math.sqrt(float(d2[k])), cross) if d2[k] > 0 else 0.0
+        return station, lateral
+
+    # ---- geodesy ----------------------------------------------------------------------
+    def to_latlon_min(self, east: ArrayLike, north: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Latitude and longitude in minutes of local east/north (metres)."""
+        return enu_to_latlon_min(east, north, self.base_lat_deg, self.base_lon_deg)
+
+    def from_latlon_min(self, lat_min: ArrayLike, lon_min: ArrayLike
+                        ) -> tuple[FloatArray, FloatArray]:
+        """Local east/north (metres) of latitude and longitude in minutes."""
+        return latlon_min_to_enu(lat_min, lon_min, self.base_lat_deg, self.base_lon_deg)
+
+
+def straight_route(length_m: float, spacing_m: float, heading_deg: float,
+                   base_lat_deg: float, base_lon_deg: float,
+                   z_left: ArrayLike | None = None, z_right: ArrayLike | None = None,
+                   origin_east_m: float = 0.0, origin_north_m: float = 0.0) -> RouteMap:
+    """A straight route from the origin along `heading_deg` (clockwise from north)."""
+    if not (length_m > 0.0 and spacing_m > 0.0):
+        raise RouteError(f"route: length and spacing must be positive, got {length_m}, "
+                         f"{spacing_m}")
+    n = math.floor(length_m / spacing_m + 1e-9) + 1
+    s = np.arange(n, dtype=np.float64) * spacing_m
+    psi = math.radians(heading_deg)
+    zl = np.zeros(n) if z_left is None else np.asarray(z_left, dtype=np.float64)
+    zr = np.zeros(n) if z_right is None else np.asarray(z_right, dtype=np.float64)
+    return RouteMap(s, origin_east_m + s * math.sin(psi), origin_north_m + s * math.cos(psi),
+                    zl, zr, base_lat_deg, base_lon_deg)
+
+
+def _ecef(lat: FloatArray, lon: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    sl, cl = np.sin(lat), np.cos(lat)
+    n = WGS84_A / np.sqrt(1.0 - WGS84_E2 * sl * sl)
+    return n * cl * np.cos(lon), n * cl * np.sin(lon), n * (1.0 - WGS84_E2) * sl
+
+
+def _basis(lat0: float, lon0: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    sl, cl, so, co = math.sin(lat0), math.cos(lat0), math.sin(lon0), math.cos(lon0)
+    east = np.array([-so, co, 0.0])
+    north = np.array([-sl * co, -sl * so, cl])
+    up = np.array([cl * co, cl * so, sl])
+    return east, north, up
+
+
+def latlon_min_to_enu(lat_min: ArrayLike, lon_min: ArrayLike, base_lat_deg: float,
+                      base_lon_deg: float) -> tuple[FloatArray, FloatArray]:
+    """East/north on the base point's tangent plane of points given in minutes."""
+    lat = np.radians(np.asarray(lat_min, dtype=np.float64) / 60.0)
+    lon = np.radians(np.asarray(lon_min, dtype=np.float64) / 60.0)
+    lat0, lon0 = math.radians(base_lat_deg), math.radians(base_lon_deg)
+    x, y, z = _ecef(lat, lon)
+    x0, y0, z0 = _ecef(np.array(lat0), np.array(lon0))
+    e, n, _ = _basis(lat0, lon0)
+    dx, dy, dz = x - x0, y - y0, z - z0
+    return dx * e[0] + dy * e[1] + dz * e[2], dx * n[0] + dy * n[1] + dz * n[2]
+
+
+def enu_to_latlon_min(east: ArrayLike, north: ArrayLike, base_lat_deg: float,
+                      base_lon_deg: float) -> tuple[FloatArray, FloatArray]:
+    """Latitude/longitude in minutes of the ellipsoid point projecting to (east, north)."""
+    ea = np.asarray(east, dtype=np.float64)
+    no = np.asarray(north, dtype=np.float64)
+    lat0, lon0 = math.radians(base_lat_deg), math.radians(base_lon_deg)
+    x0, y0, z0 = (float(v) for v in _ecef(np.array(lat0), np.array(lon0)))
+    e, n, u = _basis(lat0, lon0)
+    px = x0 + ea * e[0] + no * n[0]
+    py = y0 + ea * e[1] + no * n[1]
+    pz = z0 + ea * e[2] + no * n[2]
+    # Point p + h*u on the ellipsoid (x^2+y^2)/a^2 + z^2/b^2 = 1: quadratic in h.
+    ia2, ib2 = 1.0 / WGS84_A**2, 1.0 / WGS84_B**2
+    qa = (u[0] ** 2 + u[1] ** 2) * ia2 + u[2] ** 2 * ib2
+    qb = 2.0 * ((px * u[0] + py * u[1]) * ia2 + pz * u[2] * ib2)
+    qc = (px * px + py * py) * ia2 + pz * pz * ib2 - 1.0
+    h = (-qb + np.sqrt(qb * qb - 4.0 * qa * qc)) / (2.0 * qa)
+    x, y, z = px + h * u[0], py + h * u[1], pz + h * u[2]
+    lon = np.arctan2(y, x)
+    p = np.hypot(x, y)
+    lat = np.arctan2(z, p * (1.0 - WGS84_E2))
+    for _ in range(_GEODETIC_ITERATIONS):  # converges to ~1e-15 rad in 3 steps at h ~ 0
+        sl = np.sin(lat)
+        nn = WGS84_A / np.sqrt(1.0 - WGS84_E2 * sl * sl)
+        lat = np.arctan2(z + WGS84_E2 * nn * sl, p)
+    return np.degrees(lat) * 60.0, np.degrees(lon) * 60.0
