@@ -1,0 +1,395 @@
+"""The higher-fidelity longitudinal plant in CasADi SX (seed Section 3.1-3.2, eqs 5-27).
+
+Degrees of freedom: sprung mass longitudinal, heave and pitch; per corner (FL, FR, RL, RR)
+the unsprung mass longitudinal (bushing compliance, eq 13) and vertical (spring eq 6,
+nonlinear damper eq 7, tyre radial and tangential spring-dampers on the enveloped road,
+eqs 10-11, 17), wheel spin (eq 18) with a Magic-Formula slip force on a relaxed slip state
+and a rolling-resistance moment (eq 15); rear drivetrain: motor torque first-order lag
+(eq 27) on the delayed command, single reduction, open differential (eqs 23-26) and two
+compliant half-shafts with smooth backlash (eqs 19-22); drag (eq 14).
+
+Conventions: x forward, z up, pitch positive nose-up; vertical coordinates are deviations
+from the static equilibrium; suspension travel is positive in compression; the bushing
+deflection is hub minus body attachment, forward positive. Differences from the paper's
+equations, all deliberate: (1) eq 20's f_a and f_b are swapped so that the spring only acts
+outside the dead band (T_k = k(dtheta - alpha) f1 + k(dtheta + alpha) f2); the exp form of
+eq 22 is written as the equal tanh form; (2) the radial force is the total (static plus
+deflection) force, smoothly clamped at zero for wheel lift, so that F_r sin(beta) carries
+the obstacle force, and the structure's resultant is normal to the effective surface
+(the frictionless roller of Section 3.2: longitudinal component -F_z,struct tan(beta)), so
+that a tyre deflection on a flat road gives no longitudinal force; (3) the body's pitch
+moment takes the bushing forces at hub height and
+the half-shaft torques as the drivetrain reaction (the motor is on the body); (4) no roll.
+
+One compiled CasADi function advances `step_s` with `substeps` fixed RK4 steps (mapaccum
+over the substeps), taking the delayed motor command and the road (w, tan beta per corner
+at the start, middle and end of every substep) as a parameter array built in numpy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from gateway.casadi_build import compiled
+from sim.params import PlantParams
+from sim.road import EffectiveRoad
+
+FloatArray = NDArray[np.float64]
+
+# State layout.
+XB, VXB, ZB, VZB, PITCH, WPITCH = range(6)
+XR, VXU, ZU, VZU, OMEGA, SLIP, ANGLE = (6 + 4 * k for k in range(7))
+OM_DF, DOM_S, TWIST_L, TWIST_R, TM = range(34, 39)
+N_STATES = 39
+N_SUB_PARAMS = 1 + 3 * 8  # command, then (w[4], tan_beta[4]) at start, middle, end
+CORNERS = ("FL", "FR", "RL", "RR")
+
+
+@dataclass(frozen=True)
+class Constants:
+    """Per-corner arrays and scalars derived from the parameters (no new numbers)."""
+
+    lx: FloatArray
+    radius: FloatArray
+    m_u: FloatArray
+    j_w: FloatArray
+    k_z: FloatArray
+    k_x: FloatArray
+    c_x: FloatArray
+    tan_anti: FloatArray
+    k_r: FloatArray
+    fz0: FloatArray
+    damper: FloatArray  # rows a1, b1, c1, d1, b2, c2, d2
+    j_eq1: float
+    j_eq2: float
+    d_j: float
+    m_eff: float
+
+
+def constants(p: PlantParams) -> Constants:
+    """Derive per-corner values (front, front, rear, rear) and eq 26 inertias."""
+    g = p.geometry
+    fr = np.array([0, 0, 1, 1])
+
+    def pick(front: float, rear: float) -> FloatArray:
+        return np.where(fr == 0, front, rear).astype(np.float64)
+
+    s = p.suspension
+    rows = []
+    for ax in (s.front, s.front, s.rear, s.rear):
+        d = ax.damper
+        a1 = -d.b1 * math.atan(d.d1) - d.b2 * math.atan(d.d2)
+        rows.append([a1, d.b1, d.c1, d.d1, d.b2, d.c2, d.d2])
+    grav = p.resistance.gravity_m_s2
+    m = p.mass.total_kg
+    fz_front = 0.5 * m * grav * g.cg_to_rear_m / g.wheelbase_m
+    fz_rear = 0.5 * m * grav * g.cg_to_front_m / g.wheelbase_m
+    dt = p.drivetrain
+    j_mgd = dt.motor_inertia_kgm2 * dt.gear_ratio**2 + dt.gear_case_inertia_kgm2
+    j_hs = dt.halfshaft_inertia_left_kgm2 + dt.halfshaft_inertia_right_kgm2
+    j_eq1 = j_mgd + 2.0 * dt.side_gear_inertia_kgm2 + j_hs / 2.0
+    j_eq2 = dt.side_gear_inertia_kgm2 + j_hs / 4.0 + dt.planet_ratio**2 * dt.planet_inertia_kgm2
+    w = p.wheels
+    radius = pick(w.radius_front_m, w.radius_rear_m)
+    j_w = pick(w.spin_inertia_front_kgm2, w.spin_inertia_rear_kgm2)
+    m_eff = m + float(np.sum(j_w / radius**2)) + j_eq1 / w.radius_rear_m**2
+    return Constants(
+        lx=pick(g.cg_to_front_m, -g.cg_to_rear_m), radius=radius,
+        m_u=pick(p.mass.unsprung_front_kg, p.mass.unsprung_rear_kg), j_w=j_w,
+        k_z=pick(s.front.stiffness_n_m, s.rear.stiffness_n_m),
+        k_x=pick(s.front.bushing_stiffness_n_m, s.rear.bushing_stiffness_n_m),
+        c_x=pick(s.front.bushing_damping_ns_m, s.rear.bushing_damping_ns_m),
+        tan_anti=np.tan(np.radians(pick(s.front.anti_angle_deg, s.rear.anti_angle_deg))),
+        k_r=pick(p.tyre.radial_stiffness_front_n_m, p.tyre.radial_stiffness_rear_n_m),
+        fz0=pick(fz_front, fz_rear), damper=np.array(rows).T,
+        j_eq1=j_eq1, j_eq2=j_eq2,
+        d_j=dt.halfshaft_inertia_right_kgm2 - dt.halfshaft_inertia_left_kgm2, m_eff=m_eff)
+
+
+def smooth_pos(x: ca.SX, eps: float) -> ca.SX:
+    """Smooth max(0, x)."""
+    return 0.5 * (x + ca.sqrt(x * x + eps * eps))
+
+
+def halfshaft_torque(twist: ca.SX, rate: ca.SX, p: PlantParams) -> ca.SX:
+    """Eqs 19-22: stiffness and damping torque with the smooth backlash dead band."""
+    d = p.drivetrain
+    alpha, a_d = p.backlash_half_rad, d.backlash_shape_per_rad
+    f1 = 0.5 * (1.0 + ca.tanh(a_d * (twist - alpha)))   # drive flank engaged
+    f2 = 0.5 * (1.0 + ca.tanh(-a_d * (twist + alpha)))  # coast flank engaged
+    k, c = d.halfshaft_stiffness_nm_rad, d.halfshaft_damping_nms_rad
+    return k * (twist - alpha) * f1 + k * (twist + alpha) * f2 + c * rate * (f1 + f2)
+
+
+def magic_formula(kappa: ca.SX, f_z: ca.SX, p: PlantParams) -> ca.SX:
+    """Longitudinal tyre force on the transient slip, zero slip angle (Pacejka form)."""
+    t = p.tyre
+    bk = t.mf_b * kappa
+    return f_z * t.mf_d * ca.sin(t.mf_c * ca.atan(bk - t.mf_e * (bk - ca.atan(bk))))
+
+
+def build_ode(p: PlantParams) -> ca.Function:
+    """dx/dt = f(x, u), u = [delayed command, w[4], tan_beta[4]]; also the accelerations."""
+    c = constants(p)
+    x = ca.SX.sym("x", N_STATES)
+    u = ca.SX.sym("u", 9)
+    cmd, w, tb = u[0], u[1:5], u[5:9]
+    t, r, dt = p.tyre, p.resistance, p.drivetrain
+    vxb, vzb, pitch, wpitch = x[VXB], x[VZB], x[PITCH], x[WPITCH]
+    dx = [ca.SX(0)] * N_STATES
+    fz0s = [float(0.5 * (f + math.hypot(f, t.contact_smoothing_n))) for f in c.fz0]
+    f_roll = r.rolling_f0 + r.rolling_f2_s2_m2 * vxb * vxb
+    om_s = [x[OM_DF] - 0.5 * x[DOM_S], x[OM_DF] + 0.5 * x[DOM_S]]
+    t_hs = []
+    for side, tw_i in enumerate((TWIST_L, TWIST_R)):
+        rate = om_s[side] - x[OMEGA + 2 + side]
+        dx[tw_i] = rate
+        t_hs.append(halfshaft_torque(x[tw_i], rate, p))
+    sum_bush = sum_up = moment = ca.SX(0)
+    for k in range(4):
+        lx, rad = float(c.lx[k]), float(c.radius[k])
+        a1, b1, c1, d1, b2, c2, d2 = (float(v) for v in c.damper[:, k])
+        zu, vzu, vxu = x[ZU + k], x[VZU + k], x[VXU + k]
+        travel_rate = vzu - (vzb + lx * wpitch)
+        v_ext = -travel_rate
+        f_damp = a1 + b1 * ca.atan(c1 * v_ext + d1) + b2 * ca.atan(c2 * v_ext + d2)  # eq 7
+        f_up = c.k_z[k] * (zu - x[ZB] - lx * pitch) - f_damp                        # eq 6
+        f_bush = c.k_x[k] * x[XR + k] + c.c_x[k] * (vxu - vxb)                      # eq 13
+        f_ap = float(c.tan_anti[k]) * f_bush                                        # eq 9
+        w_dot = tb[k] * vxu
+        defl, defl_rate = w[k] - zu, w_dot - vzu
+        f_r = smooth_pos(c.fz0[k] + c.k_r[k] * defl + t.radial_damping_ns_m * defl_rate,
+                         t.contact_smoothing_n)                                      # eq 11
+        f_t = t.tangential_stiffness_n_m * defl + t.tangential_damping_ns_m * defl_rate
+        cosb = 1.0 / ca.sqrt(1.0 + tb[k] * tb[k])
+        sinb = tb[k] * cosb
+        f_x = magic_formula(x[SLIP + k] / t.relaxation_length_m, f_r, p)
+        f_struct = f_r * cosb - f_t * sinb             # eq 11: vertical structure force
+        f_road_x = -f_struct * tb[k] + f_x * cosb      # eq 17: structure normal to surface
+        f_road_z = f_struct + f_x * sinb               # eq 10
+        dx[XR + k] = vxu - vxb
+        dx[VXU + k] = (f_road_x - f_bush) / c.m_u[k]
+        dx[ZU + k] = vzu
+        dx[VZU + k] = (f_road_z - fz0s[k] - f_up - f_ap) / c.m_u[k]
+        om = x[OMEGA + k]
+        m_roll = f_roll * f_r * rad * ca.tanh(om * rad / r.rolling_speed_eps_m_s)
+        drive = t_hs[k - 2] if k >= 2 else 0.0
+        dx[OMEGA + k] = (drive - f_x * rad - m_roll) / c.j_w[k]                      # eq 18
+        v_relax = ca.sqrt(vxu * vxu + t.low_speed_m_s**2)
+        dx[SLIP + k] = (om * rad - vxu) - v_relax * x[SLIP + k] / t.relaxation_length_m
+        dx[ANGLE + k] = om
+        sum_bush += f_bush
+        sum_up += f_up + f_ap
+        moment += lx * (f_up + f_ap) + (p.mass.cg_height_m - rad) * f_bush
+    moment += t_hs[0] + t_hs[1]
+    f_drag = 0.5 * r.air_density_kg_m3 * r.cda_m2 * vxb * ca.fabs(vxb)               # eq 14
+    axb = (sum_bush - f_drag) / p.sprung_kg                                            # eq 12
+    azb = sum_up / p.sprung_kg                                                         # eq 5
+    dx[XB], dx[VXB], dx[ZB], dx[VZB] = vxb, axb, vzb, azb
+    dx[PITCH], dx[WPITCH] = wpitch, moment / p.mass.pitch_inertia_kgm2
+    j1, j2, dj = c.j_eq1, c.j_eq2, c.d_j
+    t_case = dt.gear_ratio * dt.efficiency * x[TM]
+    tl, tr = t_hs
+    den = 8.0 * j1 * j2 - dj * dj
+    dx[OM_DF] = (4 * j2 * t_case - 4 * j2 * (tl + tr) + dj * tr - dj * tl) * 2.0 / den  # eq 24
+    dx[DOM_S] = (-2 * j1 * tr + 2 * j1 * tl - dj * t_case + dj * (tl + tr)) * 4.0 / den  # eq 25
+    dx[TM] = (cmd - x[TM]) / p.inverter.lag_s                                          # eq 27
+    return ca.Function("quadgw_plant_ode", [x, u], [ca.vertcat(*dx), ca.vertcat(axb, azb)],
+                       ["x", "u"], ["xdot", "acc"])
+
+
+def build_step(p: PlantParams) -> ca.Function:
+    """(x0[39], cmd[N], road[8 x 2N+1]) -> (X[39 x N] after each substep, acc[2] at the end).
+
+    `cmd[k]` is the delayed motor command over substep k; `road` holds w (rows 0-3) and
+    tan(beta) (rows 4-7) of FL, FR, RL, RR at the start, middle and end of each substep.
+    """
+    ode = build_ode(p)
+    n = p.integration.substeps
+    h = p.integration.step_s / n
+    x = ca.SX.sym("x", N_STATES)
+    q = ca.SX.sym("q", N_SUB_PARAMS)
+    cmd = q[0]
+    u0 = ca.vertcat(cmd, q[1:9])
+    um = ca.vertcat(cmd, q[9:17])
+    u1 = ca.vertcat(cmd, q[17:25])
+    k1 = ode(x, u0)[0]
+    k2 = ode(x + 0.5 * h * k1, um)[0]
+    k3 = ode(x + 0.5 * h * k2, um)[0]
+    k4 = ode(x + h * k3, u1)[0]
+    rk4 = ca.Function("quadgw_plant_rk4", [x, q], [x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    acc = rk4.mapaccum("quadgw_plant_substeps", n)
+    x0 = ca.MX.sym("x0", N_STATES)
+    cmds = ca.MX.sym("cmd", n)
+    road = ca.MX.sym("road", 8, 2 * n + 1)
+    cols = [ca.vertcat(cmds[k], road[:, 2 * k], road[:, 2 * k + 1], road[:, 2 * k + 2])
+            for k in range(n)]
+    traj = acc(x0, ca.horzcat(*cols))
+    _, a_end = ode(traj[:, n - 1], ca.vertcat(cmds[n - 1], road[:, 2 * n]))
+    return ca.Function("quadgw_plant_step", [x0, cmds, road], [traj, a_end],
+                       ["x0", "cmd", "road"], ["X", "acc"])
+
+
+def _bisect(fn: ca.Function, target: FloatArray, lo: FloatArray, hi: FloatArray,
+            iterations: int = 80) -> FloatArray:
+    """Vectorised bisection of the increasing `fn(x) = target` on [lo, hi]."""
+    lo, hi = lo.copy(), hi.copy()
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        above = np.asarray(fn(mid)).ravel() > target
+        hi = np.where(above, mid, hi)
+        lo = np.where(above, lo, mid)
+    return np.asarray(0.5 * (lo + hi), dtype=np.float64)
+
+
+def initial_state(p: PlantParams, station_m: float, speed_m_s: float,
+                  torque_nm: float) -> FloatArray:
+    """Quasi-static state at `speed_m_s` under motor torque `torque_nm` on a flat road.
+
+    Rigid-vehicle acceleration first (eq 37 with the drivetrain inertia), then the forces
+    each body needs to follow it, the heave/pitch/hub load transfer (a 6x6 linear solve),
+    the slip that gives each tyre force (Magic Formula inverted) and the half-shaft twist
+    (eqs 19-22 inverted), so that a run starts without a start-up transient.
+    """
+    c = constants(p)
+    r, t, dt = p.resistance, p.tyre, p.drivetrain
+    grav, v = r.gravity_m_s2, speed_m_s
+    moving = math.tanh(v / r.rolling_speed_eps_m_s)
+    f_roll = (r.rolling_f0 + r.rolling_f2_s2_m2 * v * v) * moving
+    f_drag = 0.5 * r.air_density_kg_m3 * r.cda_m2 * v * abs(v)
+    t_case = dt.gear_ratio * dt.efficiency * torque_nm
+    rr = p.wheels.radius_rear_m
+    accel = (t_case / rr - f_drag - f_roll * p.mass.total_kg * grav) / c.m_eff
+    t_hs_side = 0.5 * (t_case - c.j_eq1 * accel / rr)
+    drive = np.array([0.0, 0.0, t_hs_side, t_hs_side])
+    f_z = c.fz0.copy()
+    for _ in range(4):  # rolling resistance <-> load transfer, converges at once
+        f_x = (drive - f_roll * f_z * c.radius - c.j_w * accel / c.radius) / c.radius
+        f_bush = f_x - c.m_u * accel
+        sol = _vertical_statics(p, c, f_bush, 2.0 * t_hs_side)
+        f_z = c.fz0 - c.k_r * sol[2:]
+    x = np.zeros(N_STATES)
+    x[XB], x[VXB] = station_m, v
+    x[ZB], x[PITCH] = sol[0], sol[1]
+    x[ZU:ZU + 4] = sol[2:]
+    x[XR:XR + 4] = f_bush / c.k_x
+    x[VXU:VXU + 4] = v
+    kap = ca.SX.sym("kappa")
+    ratio = ca.Function("mf1", [kap], [magic_formula(kap, ca.SX(1.0), p)])
+    grid = np.linspace(0.0, 1.0, 2001)[None, :]
+    k_peak = float(grid[0, int(np.argmax(np.asarray(ratio(grid)).ravel()))])
+    kap4 = ca.SX.sym("kappa", 4)
+    mf = ca.Function("mf4", [kap4], [magic_formula(kap4, ca.SX(ca.DM(f_z)), p)])
+    kappa = _bisect(mf, f_x, np.full(4, -k_peak), np.full(4, k_peak))
+    x[SLIP:SLIP + 4] = t.relaxation_length_m * kappa
+    x[OMEGA:OMEGA + 4] = (v + math.hypot(v, t.low_speed_m_s) * kappa) / c.radius
+    x[OM_DF] = 0.5 * (x[OMEGA + 2] + x[OMEGA + 3])
+    tw = ca.SX.sym("tw")
+    t_k = ca.Function("tk", [tw], [halfshaft_torque(tw, ca.SX(0), p)])
+    alpha, k_hs = p.backlash_half_rad, dt.halfshaft_stiffness_nm_rad
+    span = abs(t_hs_side) / k_hs + 10.0 / dt.backlash_shape_per_rad
+    if t_hs_side > 0.0:
+        twist = float(_bisect(t_k, np.array([t_hs_side]), np.array([alpha]),
+                              np.array([alpha + span]))[0])
+    elif t_hs_side < 0.0:
+        twist = float(_bisect(t_k, np.array([t_hs_side]), np.array([-alpha - span]),
+                              np.array([-alpha]))[0])
+    else:
+        twist = 0.0
+    x[TWIST_L] = x[TWIST_R] = twist
+    x[TM] = torque_nm
+    return x
+
+
+def _vertical_statics(p: PlantParams, c: Constants, f_bush: FloatArray,
+                      reaction: float) -> FloatArray:
+    """zb, pitch, zu[4] balancing body heave, pitch and each hub (eqs 5, 6, 9, 10)."""
+    f_ap = c.tan_anti * f_bush
+    a_mat = np.zeros((6, 6))
+    rhs = np.zeros(6)
+    for k in range(4):  # f_up = k_z (zu - zb - lx pitch)
+        row = c.k_z[k] * np.array([-1.0, -c.lx[k], 1.0])
+        a_mat[0, [0, 1, 2 + k]] += row
+        a_mat[1, [0, 1, 2 + k]] += c.lx[k] * row
+        a_mat[2 + k, [0, 1]] = c.k_z[k] * np.array([1.0, c.lx[k]])
+        a_mat[2 + k, 2 + k] = -c.k_z[k] - c.k_r[k]
+        rhs[2 + k] = f_ap[k]
+    rhs[0] = -float(np.sum(f_ap))
+    rhs[1] = -float(np.sum(c.lx * f_ap + (p.mass.cg_height_m - c.radius) * f_bush)) - reaction
+    return np.asarray(np.linalg.solve(a_mat, rhs), dtype=np.float64)
+
+
+class Vehicle:
+    """Numpy-side driver of the compiled step: road sampling, state buffers, outputs.
+
+    The step is evaluated through a CasADi FunctionBuffer bound to preallocated numpy
+    arrays, so one call costs the compiled arithmetic and little else.
+    """
+
+    def __init__(self, params: PlantParams, road: EffectiveRoad, state: FloatArray,
+                 cache_dir: Path | None = None) -> None:
+        self.params = params
+        self.road = road
+        self.consts = constants(params)
+        self.n_sub = n = params.integration.substeps
+        self.dt = params.integration.step_s
+        self._fn = compiled(build_step(params), cache_dir=cache_dir,
+                            enable=params.integration.compile)
+        self._tau = np.arange(2 * n + 1) * (0.5 * self.dt / n)
+        self._x = np.array(state, dtype=np.float64)
+        self._cmd = np.zeros(n)
+        self._road = np.zeros(8 * (2 * n + 1))
+        self._traj = np.repeat(self._x, n)
+        self._acc = np.zeros(2)
+        buf: Any
+        buf, self._eval = self._fn.buffer()
+        for i, arr in enumerate((self._x, self._cmd, self._road)):
+            buf.set_arg(i, arr.data)
+        buf.set_res(0, self._traj.data)
+        buf.set_res(1, self._acc.data)
+        self._buf = buf
+        self._road_view = self._road.reshape((8, 2 * n + 1), order="F")
+        self.traj = self._traj.reshape((N_STATES, n), order="F")
+
+    @property
+    def x(self) -> FloatArray:
+        """Current state (a read-only view)."""
+        view = self._x.view()
+        view.setflags(write=False)
+        return view
+
+    @property
+    def accel(self) -> FloatArray:
+        """Body longitudinal and vertical acceleration at the end of the last step."""
+        return self._acc
+
+    def wheel_stations(self) -> FloatArray:
+        """Longitudinal road position of the four contact points."""
+        out: FloatArray = self._x[XB] + self.consts.lx + self._x[XR:XR + 4]
+        return out
+
+    def step(self, command: FloatArray) -> None:
+        """Advance one step; `command[k]` is the delayed motor command over substep k."""
+        x = self._x
+        pos = self.wheel_stations()[:, None] + x[VXU:VXU + 4, None] * self._tau[None, :]
+        self.road.sample_into(pos, self._road_view)
+        self._cmd[:] = command
+        self._eval()
+        if self._buf.ret() != 0:
+            raise RuntimeError("plant step evaluation failed")
+        x[:] = self.traj[:, -1]
+        if not np.isfinite(x[VXB]):
+            raise FloatingPointError("plant state is not finite")
+
+    def suspension_travel(self) -> FloatArray:
+        """Travel of each corner from static, compression positive (m)."""
+        x, lx = self._x, self.consts.lx
+        out: FloatArray = x[ZU:ZU + 4] - (x[ZB] + lx * x[PITCH])
+        return out
