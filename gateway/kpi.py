@@ -165,14 +165,22 @@ def reference_speed(torque_request_nm: ArrayLike, v0: float, dt: float = DT,
     """Speed of the eq-37 reference vehicle from `v0` (Heun steps of dv/dt = a_ref(T, v))."""
     t = _arr(torque_request_nm)
     _nonempty(t, "reference_speed")
-    v = np.empty_like(t)
-    v[0] = v0
+    k_t = vp.gear * vp.eff / vp.r_rear
+    k_roll, k_drag, m_eq = vp.m_tot * vp.g, 0.5 * vp.rho * vp.cda, vp.m_equiv
+
+    def accel(torque: float, v: float) -> float:  # eq 37 on floats (this loop is hot)
+        sign = (v > 0) - (v < 0)
+        resist = (vp.f0 + vp.f2 * v * v) * k_roll * sign + k_drag * v * abs(v)
+        return (torque * k_t - resist) / m_eq
+
+    out = np.empty_like(t)
+    v = out[0] = float(v0)
+    tq = t.tolist()
     for k in range(t.size - 1):
-        a0 = float(reference_accel(t[k], v[k], vp))
-        pred = v[k] + dt * a0
-        a1 = float(reference_accel(t[k + 1], pred, vp))
-        v[k + 1] = v[k] + 0.5 * dt * (a0 + a1)
-    return v
+        a0 = accel(tq[k], v)
+        v = v + 0.5 * dt * (a0 + accel(tq[k + 1], v + dt * a0))
+        out[k + 1] = v
+    return out
 
 
 # --- acceleration from the undriven wheel ----------------------------------------------
