@@ -15,7 +15,7 @@ import json
 import math
 import sys
 from collections import Counter
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -88,13 +88,23 @@ def read_trace(path: str | Path, codec: Codec | None = None,
                progress: Progress | None = None) -> DecodedTrace:
     """Read (`iter_frames`) and decode every frame of `path`; bad frames are only counted."""
     p = Path(path)
+    warnings: list[str] = []
+    trace = decode_frames(iter_frames(p, warnings), p, codec, progress)
+    trace.warnings[:0] = warnings
+    return trace
+
+
+def decode_frames(source: Iterable[can.Message], path: str | Path, codec: Codec | None = None,
+                  progress: Progress | None = None) -> DecodedTrace:
+    """Decode frames (from a file or from memory, e.g. a lockstep run) into series."""
+    p = Path(path)
     codec = codec or Codec()
     stamps: dict[str, list[float]] = {}
     values: dict[str, dict[str, list[float]]] = {}
     bad: Counter[str] = Counter()
     warnings: list[str] = []
     frames = 0
-    for msg in iter_frames(p, warnings):
+    for msg in source:
         frames += 1
         if progress is not None and frames % PROGRESS_EVERY_FRAMES == 0:
             progress(f"analyze: {p.name}: {frames} frames read")
@@ -182,7 +192,7 @@ class TraceResult:
         return corr
 
 
-def analyze_trace(path: str | Path, event: kpi.RoadEvent | None = None,
+def analyze_trace(path: str | Path | DecodedTrace, event: kpi.RoadEvent | None = None,
                   before_m: float = kpi.DEFAULT_WINDOW_BEFORE_M,
                   after_m: float = kpi.DEFAULT_WINDOW_AFTER_M,
                   cutoff_hz: float = kpi.DEFAULT_ACCEL_CUTOFF_HZ,
@@ -193,7 +203,7 @@ def analyze_trace(path: str | Path, event: kpi.RoadEvent | None = None,
     `event` None: located from the front suspension travels (`kpi.event_from_suspension`);
     if none is found the whole trace is the window and a warning says so.
     """
-    trace = read_trace(path, codec, progress)
+    trace = path if isinstance(path, DecodedTrace) else read_trace(path, codec, progress)
     warnings = list(trace.warnings)
     grid = resample(trace)
     for required in (SIG_WHEEL_FL, SIG_ACCEL):
