@@ -1,0 +1,211 @@
+"""RTI controller: optimality against ipopt, sign and timing, delay handling, bounds, failures."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+
+import numpy as np
+import pytest
+from nmpc_cases import SPEED, TORQUE, balance_torque, bump_preview, steady_case
+
+from nmpc import solver as solver_mod
+from nmpc.model import IX_TM, IX_V, N_STATES, steady_state
+from nmpc.reference import ReferenceSolver
+from nmpc.solver import RtiController
+
+
+def variant(ctrl: RtiController, **changes: object) -> RtiController:
+    """Same grid and compiled functions, other weights/solver/iterations."""
+    return RtiController(dataclasses.replace(ctrl.settings, **changes), ctrl.params,  # type: ignore[arg-type]
+                         ocp=ctrl.ocp)
+
+
+def in_box(ctrl: RtiController, seq: np.ndarray, torque_request: float) -> bool:
+    lo, hi = ctrl.bounds(torque_request)
+    c = ctrl.settings.corr_max
+    return bool(np.all(seq >= lo) and np.all(seq <= hi) and np.all(np.abs(seq) <= c))
+
+
+def test_shapes(ctrl: RtiController) -> None:
+    assert ctrl.preview_shape == (35, 8) and ctrl.n_pending == 10
+    np.testing.assert_allclose(ctrl.preview_times(), np.arange(35) * 0.01, atol=1e-12)
+
+
+def test_flat_road_gives_no_correction(ctrl: RtiController) -> None:
+    ctrl.reset()
+    res = ctrl.solve(*steady_case(ctrl), 0.0)
+    assert res.ok and res.status == "ok" and res.iterations == 1
+    assert np.abs(res.sequence).max() < 0.1  # only the slow speed drift of a_ref
+    t_bal = balance_torque(SPEED, ctrl.params)
+    ctrl.reset()
+    res = ctrl.solve(*steady_case(ctrl, torque=t_bal), 0.0)
+    assert np.abs(res.sequence).max() < 1e-3 and res.cost < 1e-10
+
+
+@pytest.mark.parametrize("rear", [False, True])
+def test_bump_ahead_sign_and_timing(ctrl: RtiController, rear: bool) -> None:
+    """The bump decelerates the car: the torque must rise before the hit (lag)."""
+    hit = 0.1 + 0.1  # 100 ms into the horizon, which starts after the 100 ms delay
+    ctrl.reset()
+    res = ctrl.solve(*steady_case(ctrl, bump_preview(ctrl, hit, rear=rear)), 0.0)
+    assert res.ok
+    seq = res.sequence
+    k = int(np.argmax(np.abs(seq)))
+    assert seq[k] > 2.0
+    start = 0.1 + ctrl.ocp.grid.control_starts[k]  # when that step reaches the motor
+    assert start < hit
+    far = ctrl.solve(*steady_case(ctrl, bump_preview(ctrl, 1.0, rear=rear)), 0.0)
+    assert np.abs(far.sequence).max() < 0.1  # beyond the preview: nothing to do
+
+
+@pytest.mark.parametrize(("hit", "rear", "torque"), [
+    (0.15, False, TORQUE), (0.22, False, 10.0), (0.3, True, TORQUE), (0.12, True, 45.0),
+    (0.05, False, TORQUE)])
+def test_rti_iterates_converge_to_ipopt(ctrl: RtiController, ref: ReferenceSolver,
+                                        hit: float, rear: bool, torque: float) -> None:
+    case = steady_case(ctrl, bump_preview(ctrl, hit, rear=rear), torque=torque)
+    best = ref.solve(*case, 1.0)
+    assert best.success
+    j_ref = ctrl.cost(best.sequence, *case, 1.0)
+    for iters, tol in ((1, 2e-2), (3, 1e-6)):
+        rti = variant(ctrl, iterations=iters)
+        res = rti.solve(*case, 1.0)
+        assert res.ok and res.iterations == iters
+        assert res.cost == pytest.approx(ctrl.cost(res.sequence, *case, 1.0))
+        assert (res.cost - j_ref) / j_ref < tol
+    np.testing.assert_allclose(res.sequence, best.sequence, atol=2e-3)
+
+
+def test_bounds_never_violated(ctrl: RtiController) -> None:
+    rng = np.random.default_rng(7)
+    wild = [variant(ctrl), variant(ctrl, q_acc=1e6, q_terminal=1e6, r_du=0.0, r_u=0.0),
+            variant(ctrl, corr_max=3.0, iterations=3)]
+    for c in wild:
+        for _ in range(15):
+            torque = float(rng.uniform(-45.0, 75.0))
+            x0 = steady_state(float(rng.uniform(0.0, 25.0)), float(rng.uniform(-30, 57)),
+                              ctrl.params)
+            x0 += rng.normal(size=N_STATES) * np.r_[1.0, [0.02] * 20, 20.0]
+            preview = rng.normal(size=ctrl.preview_shape) * 0.05
+            pending = rng.uniform(-30.0, 57.0, size=ctrl.n_pending)
+            res = c.solve(x0, preview, pending, torque, float(rng.uniform(-20, 20)))
+            assert in_box(c, np.asarray(res.sequence), torque), res
+            assert res.correction == res.sequence[0]
+
+
+def test_pending_step_shows_only_after_the_delay(ctrl: RtiController) -> None:
+    t0 = balance_torque(SPEED, ctrl.params)
+    x0, road, pending, _ = steady_case(ctrl, torque=t0)
+    times, _, base = ctrl.predict(np.zeros(8), x0, road, pending, t0)
+    assert np.abs(base - base[0]).max() < 1e-9
+    step = pending.copy()
+    step[5:] += 20.0  # commanded 50 ms ago: reaches the motor 50 ms from now
+    _, states, acc = ctrl.predict(np.zeros(8), x0, road, step, t0)
+    assert np.abs(acc[times <= 0.05 + 1e-9] - base[0]).max() < 1e-9
+    assert acc[times > 0.07].min() > base[0] + 1e-3
+    assert states[5, IX_TM] == pytest.approx(t0)  # the lag input switches at t = 50 ms
+    assert states[6, IX_TM] > t0 + 1.0
+    _, _, acc = ctrl.predict(np.full(8, 20.0), x0, road, pending, t0)  # correction now
+    assert np.abs(acc[times <= 0.1 + 1e-9] - base[0]).max() < 1e-9
+    assert acc[-1] > base[0] + 0.1
+
+
+def test_delay_shifts_the_optimal_correction(ctrl: RtiController, ref: ReferenceSolver) -> None:
+    """Bump at T with the delay == bump at T - D without it, and differs from bump at T."""
+    nodelay_settings = dataclasses.replace(ctrl.settings, delay_s=0.0, compile=False)
+    nodelay = RtiController(nodelay_settings, ctrl.params)
+    ref0 = ReferenceSolver(nodelay_settings, ctrl.params, ocp=nodelay.ocp)
+    t0 = balance_torque(SPEED, ctrl.params)
+    delay = ctrl.settings.delay(ctrl.params)
+    hit = delay + 0.12
+    with_delay = steady_case(ctrl, bump_preview(ctrl, hit), torque=t0)
+    shifted = steady_case(nodelay, bump_preview(nodelay, hit - delay), torque=t0)
+    same_time = steady_case(nodelay, bump_preview(nodelay, hit), torque=t0)
+    a = ref.solve(*with_delay, 0.0).sequence
+    b = ref0.solve(*shifted, 0.0).sequence
+    c = ref0.solve(*same_time, 0.0).sequence
+    assert np.abs(a).max() > 2.0
+    np.testing.assert_allclose(a, b, atol=1e-4)
+    assert np.abs(a - c).max() > 1.0
+    ctrl.reset()
+    nodelay.reset()
+    np.testing.assert_allclose(ctrl.solve(*with_delay, 0.0).sequence,
+                               nodelay.solve(*shifted, 0.0).sequence, atol=1e-4)
+
+
+@pytest.mark.parametrize("name", ["daqp", "qpoases", "osqp", "hpipm"])
+def test_qp_plugins_agree(ctrl: RtiController, name: str) -> None:
+    case = steady_case(ctrl, bump_preview(ctrl, 0.2))
+    base = variant(ctrl).solve(*case, 0.0)
+    res = variant(ctrl, qp_solver=name).solve(*case, 0.0)
+    assert res.ok, res.status
+    np.testing.assert_allclose(res.sequence, base.sequence, atol=2e-2)
+
+
+def _fails(res: solver_mod.SolveResult, status: str) -> None:
+    assert not res.ok and res.status == status
+    assert res.correction == 0.0 and np.all(res.sequence == 0.0)
+
+
+def test_failures_return_zero_reset_and_count(ctrl: RtiController,
+                                              caplog: pytest.LogCaptureFixture) -> None:
+    c = variant(ctrl)
+    good = steady_case(c, bump_preview(c, 0.2))
+    fresh = c.solve(*good, 0.0)
+    c.solve(*good, 0.0)  # now warm started
+    x_nan = good[0].copy()
+    x_nan[IX_V] = np.nan
+    with caplog.at_level(logging.WARNING, logger="quadgw.nmpc"):
+        _fails(c.solve(x_nan, *good[1:], 0.0), "nan_input")
+        _fails(c.solve(good[0], good[1], good[2], float("inf"), 0.0), "nan_input")
+    assert c.failures == {"nan_input": 2}
+    assert len([r for r in caplog.records if "nan_input" in r.getMessage()]) == 1  # rate limit
+    again = c.solve(*good, 0.0)
+    np.testing.assert_allclose(again.sequence, fresh.sequence)  # the warm start was reset
+    _fails(c.solve(good[0][:5], *good[1:], 0.0), "bad_shape")
+
+
+def test_qp_error_and_exception(ctrl: RtiController, monkeypatch: pytest.MonkeyPatch) -> None:
+    c = variant(ctrl)
+    case = steady_case(c, bump_preview(c, 0.2))
+    n = c.n_controls
+    monkeypatch.setattr(c, "_qp_step", lambda *a: (np.zeros(n), False))
+    _fails(c.solve(*case, 0.0), "qp_failure")
+    monkeypatch.setattr(c, "_qp_step", lambda *a: (np.full(n, np.nan), True))
+    _fails(c.solve(*case, 0.0), "nan_output")
+
+    def boom(*args: object) -> tuple[np.ndarray, bool]:
+        raise RuntimeError("solver crashed")
+
+    monkeypatch.setattr(c, "_qp_step", boom)
+    _fails(c.solve(*case, 0.0), "exception")
+    assert c.failures == {"qp_failure": 1, "nan_output": 1, "exception": 1}
+
+
+def test_budget_overrun(ctrl: RtiController, monkeypatch: pytest.MonkeyPatch,
+                        caplog: pytest.LogCaptureFixture) -> None:
+    c = variant(ctrl, budget_ms=1e-6)
+    case = steady_case(c, bump_preview(c, 0.2))
+    with caplog.at_level(logging.WARNING, logger="quadgw.nmpc"):
+        _fails(c.solve(*case, 0.0), "budget")
+        _fails(c.solve(*case, 0.0), "budget")
+        later = time.monotonic() + solver_mod.LOG_INTERVAL_S + 1.0
+        monkeypatch.setattr(time, "monotonic", lambda: later)
+        _fails(c.solve(*case, 0.0), "budget")
+    assert c.failures == {"budget": 3}
+    assert len([r for r in caplog.records if "budget" in r.getMessage()]) == 2
+
+
+def test_rti_step_is_fast(ctrl: RtiController) -> None:
+    """Loose guard (the benchmark measures the real figures): well under the 10 ms loop."""
+    x0, _, pending, torque = steady_case(ctrl)
+    cases = [bump_preview(ctrl, hit) for hit in np.linspace(0.4, -0.2, 60)]
+    ctrl.reset()
+    times = []
+    for pv in cases:
+        t = time.perf_counter()
+        ctrl.solve(x0, pv, pending, torque, 0.0)
+        times.append(time.perf_counter() - t)
+    assert np.median(times) < 1.5e-3
