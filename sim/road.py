@@ -284,8 +284,12 @@ class EffectiveRoad:
     def sample_into(self, x: FloatArray, out: FloatArray) -> None:
         """Write w into out[0:4] and tan(beta) into out[4:8] for wheel stations x (4, m)."""
         pos = (x - self.x0) * (1.0 / self.dx)
-        i = np.clip(pos.astype(np.int64), 0, self._last)
-        f = np.clip(pos - i, 0.0, 1.0)
+        i = pos.astype(np.int64)
+        np.maximum(i, 0, out=i)
+        np.minimum(i, self._last, out=i)
+        f = pos - i
+        np.maximum(f, 0.0, out=f)
+        np.minimum(f, 1.0, out=f)
         j = i + self._offset
         v0 = self._table.take(j)
         v = v0 + f * (self._table.take(j + 1) - v0)

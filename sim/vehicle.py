@@ -346,8 +346,10 @@ class Vehicle:
         self._x = np.array(state, dtype=np.float64)
         self._cmd = np.zeros(n)
         self._road = np.zeros(8 * (2 * n + 1))
-        self._traj = np.repeat(self._x, n)
-        self._acc = np.zeros(2)
+        self._traj = np.tile(self._x, n)
+        w0, tb0 = road.sample(self.wheel_stations_of(self._x)[:, None])
+        u0 = np.concatenate(([self._x[TM]], w0[:, 0], tb0[:, 0]))
+        self._acc = np.asarray(build_ode(params)(self._x, u0)[1], dtype=np.float64).ravel()
         buf: Any
         buf, self._eval = self._fn.buffer()
         for i, arr in enumerate((self._x, self._cmd, self._road)):
@@ -360,10 +362,8 @@ class Vehicle:
 
     @property
     def x(self) -> FloatArray:
-        """Current state (a read-only view)."""
-        view = self._x.view()
-        view.setflags(write=False)
-        return view
+        """Current state (updated in place by `step`; do not modify)."""
+        return self._x
 
     @property
     def accel(self) -> FloatArray:
@@ -372,7 +372,11 @@ class Vehicle:
 
     def wheel_stations(self) -> FloatArray:
         """Longitudinal road position of the four contact points."""
-        out: FloatArray = self._x[XB] + self.consts.lx + self._x[XR:XR + 4]
+        return self.wheel_stations_of(self._x)
+
+    def wheel_stations_of(self, x: FloatArray) -> FloatArray:
+        """Contact-point stations of state `x`."""
+        out: FloatArray = x[XB] + self.consts.lx + x[XR:XR + 4]
         return out
 
     def step(self, command: FloatArray) -> None:

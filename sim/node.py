@@ -1,0 +1,266 @@
+"""The virtual plant as CAN nodes: VCU, inverter, wheel-speed, suspension, IMU and GPS.
+
+`PlantNode.step_to(t)` advances simulated time in steps of `integration.step_s`: each step
+drains the received frames (`bus.recv(0)`) into the inverter, takes the driver's request
+(VCU), forms the inverter's delayed command, integrates the vehicle, updates the sensors
+and sends every frame due at the new time, stamped with simulated time. The transmit
+schedule is the message table's: every message whose DBC sender is a plant node, at its
+DBC period. The node knows nothing of the controller.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import numpy as np
+from numpy.typing import NDArray
+
+from gateway.codec import Codec
+from gateway.log import RateLimitedLog
+from gateway.messages import MessageSpec
+from sim import vehicle as veh
+from sim.inverter import Inverter
+from sim.params import PlantParams
+from sim.road import EffectiveRoad
+from sim.scenario import Scenario, driver_start, driver_step
+from sim.sensors import Gps, GpsSample, WheelSpeedSensors, imu_accel, suspension_travel_mm
+
+PLANT_NODES = ("VCU", "INV", "WSS", "SUSP", "VBOX", "IMU")
+_LOG = logging.getLogger("quadgw.plant")
+
+FloatArray = NDArray[np.float64]
+TRUTH_FIELDS = ("time", "station", "speed", "accel", "pitch", "heave", "torque_applied",
+                "torque_command", "torque_request", "correction_applied", "comfort_enable",
+                *(f"travel_{c}" for c in veh.CORNERS), *(f"omega_{c}" for c in veh.CORNERS))
+
+
+@dataclass(frozen=True, eq=False)
+class Truth:
+    """True plant states, one row per step (SI units; travel compression positive)."""
+
+    time: FloatArray
+    station: FloatArray
+    speed: FloatArray
+    accel: FloatArray
+    pitch: FloatArray
+    heave: FloatArray
+    torque_applied: FloatArray
+    torque_command: FloatArray
+    torque_request: FloatArray
+    correction_applied: FloatArray
+    comfort_enable: FloatArray
+    susp_travel: FloatArray
+    wheel_speed: FloatArray
+
+
+class PlantNode:
+    """The quadricycle behind the bus, advanced in simulated time."""
+
+    def __init__(self, params: PlantParams, scenario: Scenario, bus: can.BusABC, seed: int = 0,
+                 *, codec: Codec | None = None, cache_dir: Path | None = None) -> None:
+        self.params, self.scenario, self.bus = params, scenario, bus
+        self.codec = codec or Codec()
+        self.dt = params.integration.step_s
+        self.specs = self._schedule()
+        self.rng = np.random.default_rng(seed)
+        v0 = scenario.initial_speed_m_s
+        self.driver = driver_start(scenario.driver, v0)
+        self.driver, self.request, self.comfort = driver_step(
+            scenario.driver, self.driver, 0.0, v0, scenario.start_station_m)
+        x0 = veh.initial_state(params, scenario.start_station_m, v0, self.request)
+        self.vehicle = veh.Vehicle(params, EffectiveRoad(scenario.road, params.envelope), x0,
+                                   cache_dir=cache_dir)
+        self.inverter = Inverter(params, self.codec, self.request)
+        n = params.integration.substeps
+        self._sub_t: FloatArray = np.arange(n, dtype=np.float64) * (self.dt / n)
+        self._edge_t: FloatArray = np.arange(n + 1, dtype=np.float64) * (self.dt / n)
+        sp = params.sensors
+        self.wheels = WheelSpeedSensors(sp.wheel_speed, self.rng, x0[veh.ANGLE:veh.ANGLE + 4],
+                                        0.0)
+        gps_period = min((s.period_s for s in self.specs if "VBOX" in s.senders),
+                         default=self.dt)
+        self.gps = Gps(sp.gps, scenario.route, self.rng, gps_period)
+        self.gps.record(0.0, float(x0[veh.XB]), v0)
+        self.wheel_speed = x0[veh.OMEGA:veh.OMEGA + 4].copy()
+        self.t = 0.0
+        self.k = 0
+        self.send_errors = 0
+        self.frames_sent = 0
+        self._started = False
+        self._gps_cache: tuple[int, GpsSample] | None = None
+        self._rlog = RateLimitedLog(_LOG)
+        self._rows = np.empty((1024, len(TRUTH_FIELDS)))
+        self._n_rows = 0
+        self._truth: Truth | None = None
+        self._ranges = {s.name: self._signal_ranges(s.name) for s in self.specs}
+        self._defs = {s.name: self.codec.db.get_message_by_name(s.name) for s in self.specs}
+        self._builders: dict[str, Callable[[], dict[str, float]]] = {
+            "VCU_TorqueRequest": self._vcu, "INV_Feedback": self._inv,
+            "WheelSpeeds": self._wss, "SuspensionTravel": self._susp, "IMU_Accel": self._imu,
+            "VBOX_1": self._vbox1, "VBOX_2": self._vbox2, "VBOX_RTK_LAT": self._rtk_lat,
+            "VBOX_RTK_LON": self._rtk_lon, "VBOX_TIME": self._vbox_time}
+        missing = [s.name for s in self.specs if s.name not in self._builders]
+        if missing:
+            raise ValueError(f"plant: no signal source for DBC message(s) {missing}")
+
+    # ---- schedule -------------------------------------------------------------------
+    def _schedule(self) -> list[MessageSpec]:
+        out: list[tuple[MessageSpec, int]] = []
+        seen: set[str] = set()
+        for node in PLANT_NODES:
+            for spec in self.codec.table.sent_by(node):
+                if spec.name in seen or spec.period_s <= 0.0:
+                    continue
+                every = round(spec.period_s / self.dt)
+                if every < 1 or abs(every * self.dt - spec.period_s) > 1e-9:
+                    raise ValueError(f"plant: period of {spec.name} ({spec.period_s} s) is not "
+                                     f"a multiple of the plant step {self.dt} s")
+                seen.add(spec.name)
+                out.append((spec, every))
+        out.sort(key=lambda se: se[0].frame_id)
+        self._every = {spec.name: every for spec, every in out}
+        return [spec for spec, _ in out]
+
+    def _signal_ranges(self, name: str) -> dict[str, tuple[float, float]]:
+        msg = self.codec.db.get_message_by_name(name)
+        return {s.name: (-math.inf if s.minimum is None else float(s.minimum),
+                         math.inf if s.maximum is None else float(s.maximum))
+                for s in msg.signals}
+
+    # ---- stepping -------------------------------------------------------------------
+    def step_to(self, t: float) -> None:
+        """Advance simulated time to `t` (whole steps), sending the frames that fall due."""
+        if not self._started:
+            self._started = True
+            self._emit()
+        while self.t < t - 1e-9:
+            self._step()
+
+    def _step(self) -> None:
+        now = self.t
+        while (msg := self.bus.recv(0)) is not None:
+            self.inverter.on_frame(msg, now)
+        self.inverter.update(self.request, now)
+        angles0 = self.vehicle.x[veh.ANGLE:veh.ANGLE + 4].copy()
+        self.vehicle.step(self.inverter.delayed(self._sub_t))
+        self.k += 1
+        self.t = round(self.k * self.dt, 9)
+        x = self.vehicle.x
+        traj = self.vehicle.traj[veh.ANGLE:veh.ANGLE + 4]
+        self.wheel_speed = self.wheels.update(now + self._edge_t, np.hstack((angles0[:, None],
+                                                                             traj)))
+        self.gps.record(self.t, float(x[veh.XB]), float(x[veh.VXB]))
+        self._record(x)
+        self.driver, self.request, self.comfort = driver_step(
+            self.scenario.driver, self.driver, self.t, float(x[veh.VXB]), float(x[veh.XB]))
+        self._emit()
+
+    def _record(self, x: FloatArray) -> None:
+        if self._n_rows == self._rows.shape[0]:
+            self._rows = np.concatenate((self._rows, np.empty_like(self._rows)))
+        row = self._rows[self._n_rows]
+        inv = self.inverter
+        row[:11] = (self.t, x[veh.XB], x[veh.VXB], self.vehicle.accel[0], x[veh.PITCH],
+                    x[veh.ZB], x[veh.TM], inv.command, self.request, inv.applied, self.comfort)
+        row[11:15] = self.vehicle.suspension_travel()
+        row[15:19] = x[veh.OMEGA:veh.OMEGA + 4]
+        self._n_rows += 1
+        self._truth = None
+
+    def _emit(self) -> None:
+        for spec in self.specs:
+            if self.k % self._every[spec.name]:
+                continue
+            values = self._builders[spec.name]()
+            rng = self._ranges[spec.name]
+            for key, v in values.items():
+                lo, hi = rng[key]
+                if not lo <= v <= hi:
+                    values[key] = min(max(v, lo), hi)
+            if spec.protected:
+                msg = self.codec.encode(spec.name, values, timestamp=self.t)
+            else:  # fast path: values are already clipped to the DBC ranges
+                data = self._defs[spec.name].encode(values, strict=False)
+                msg = can.Message(arbitration_id=spec.frame_id, data=data,
+                                  is_extended_id=False, timestamp=self.t, dlc=spec.dlc)
+            try:
+                self.bus.send(msg)
+                self.frames_sent += 1
+            except can.CanOperationError as exc:
+                self.send_errors += 1
+                self._rlog.warning("send", "send failed, frame dropped", frame=spec.name,
+                                   error=str(exc), count=self.send_errors)
+
+    @property
+    def truth(self) -> Truth:
+        """All true states so far (arrays, one row per step)."""
+        if self._truth is None:
+            data = self._rows[:self._n_rows].copy()
+            cols = {name: data[:, i] for i, name in enumerate(TRUTH_FIELDS)}
+            travel = np.column_stack([cols.pop(f"travel_{c}") for c in veh.CORNERS])
+            omega = np.column_stack([cols.pop(f"omega_{c}") for c in veh.CORNERS])
+            self._truth = Truth(**cols, susp_travel=travel.reshape(-1, 4),
+                                wheel_speed=omega.reshape(-1, 4))
+        return self._truth
+
+    # ---- signal sources -------------------------------------------------------------
+    def _vcu(self) -> dict[str, float]:
+        return {"ComfortEnable": float(self.comfort), "TorqueRequest": self.request}
+
+    def _inv(self) -> dict[str, float]:
+        x = self.vehicle.x
+        speed = self.params.drivetrain.gear_ratio * float(x[veh.OM_DF])
+        torque = float(x[veh.TM])
+        return {"InverterState": float(self.inverter.state(speed)),
+                "CorrectionApplied": float(self.inverter.applied),
+                "TorqueActual": torque, "MotorSpeed": speed}
+
+    def _wss(self) -> dict[str, float]:
+        return {f"WheelSpeed{c}": float(v) for c, v in zip(veh.CORNERS, self.wheel_speed,
+                                                            strict=True)}
+
+    def _susp(self) -> dict[str, float]:
+        mm = suspension_travel_mm(self.vehicle.suspension_travel(),
+                                  self.params.sensors.suspension.noise_mm, self.rng)
+        return {f"SuspTravel{c}": float(v) for c, v in zip(veh.CORNERS, mm, strict=True)}
+
+    def _imu(self) -> dict[str, float]:
+        x, acc = self.vehicle.x, self.vehicle.accel
+        fx, fy, fz = imu_accel(float(acc[0]), float(acc[1]), float(x[veh.PITCH]),
+                               self.params.sensors.imu, self.params.resistance.gravity_m_s2,
+                               self.rng)
+        return {"AccelLongitudinal": fx, "AccelLateral": fy, "AccelVertical": fz}
+
+    def _fix(self) -> GpsSample:
+        if self._gps_cache is None or self._gps_cache[0] != self.k:
+            self._gps_cache = (self.k, self.gps.sample(self.t))
+        return self._gps_cache[1]
+
+    def _vbox1(self) -> dict[str, float]:
+        f = self._fix()
+        return {"Satellites": float(f.satellites), "TimeSinceMidnight": f.time_since_midnight_s,
+                "Latitude": f.lat_min}
+
+    def _vbox2(self) -> dict[str, float]:
+        f = self._fix()
+        return {"Longitude": f.lon_min, "Speed": f.speed_kn, "Heading": f.heading_deg}
+
+    def _rtk_lat(self) -> dict[str, float]:
+        f = self._fix()
+        return {"LatitudeRTK": f.lat_min, "PositionQuality": float(f.position_quality),
+                "SolutionType": float(f.solution_type)}
+
+    def _rtk_lon(self) -> dict[str, float]:
+        f = self._fix()
+        return {"LongitudeRTK": f.lon_min, "PositionQuality": float(f.position_quality),
+                "SolutionType": float(f.solution_type)}
+
+    def _vbox_time(self) -> dict[str, float]:
+        f = self._fix()
+        return {"TimeOfWeek": f.time_of_week_s, "GpsWeek": float(f.gps_week)}
+

@@ -1,0 +1,162 @@
+"""Plant sensors: wheel-speed encoders, suspension wires, accelerometer, RTK GPS.
+
+All randomness comes from the one seeded numpy Generator the node passes in, drawn in a
+fixed order, so a run is reproducible.
+
+Wheel speed: a toothed ring (`teeth` per revolution) whose edges are time-stamped by a
+free-running capture timer (`timer_resolution_s`, plus edge jitter and a fixed per-tooth
+pitch error); each 10 ms window reports (edges since the last reported edge) x pitch /
+(time between those edges), the usual period-measurement scheme of ABS sensors, so the
+quantisation is in time and the tooth count, not in a fixed-window count. Without an edge
+for `timeout_s` the speed reads zero; between edges it decays as pitch / elapsed.
+
+GPS: the VBOX 3i reports the position `latency_s` after the fix epoch; the position error
+is a first-order Gauss-Markov process per axis (centimetre level, RTK fixed).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gateway.route import RouteMap
+from sim.params import GpsParams, ImuParams, WheelSpeedSensorParams
+
+FloatArray = NDArray[np.float64]
+
+KNOT_M_S = 1852.0 / 3600.0
+SECONDS_PER_DAY = 86400.0
+
+
+class WheelSpeedSensors:
+    """Four toothed-wheel encoders with edge timing."""
+
+    def __init__(self, params: WheelSpeedSensorParams, rng: np.random.Generator,
+                 angles: FloatArray, now: float) -> None:
+        self.p = params
+        self.rng = rng
+        self.pitch = 2.0 * math.pi / params.teeth
+        err = rng.normal(0.0, params.tooth_pitch_error_rel * self.pitch, (4, params.teeth))
+        self.tooth_error = err - err.mean(axis=1, keepdims=True)  # the ring closes
+        self.last_index = np.floor(np.asarray(angles) / self.pitch).astype(np.int64)
+        self.last_time = np.full(4, -math.inf)
+        self.speed = np.zeros(4)
+        self._started = now
+
+    def update(self, times: FloatArray, angles: FloatArray) -> FloatArray:
+        """New speeds (rad/s) from wheel angles (4, m) at increasing `times` (m,)."""
+        p, pitch = self.p, self.pitch
+        now = float(times[-1])
+        for k in range(4):
+            theta = angles[k]
+            n1 = math.floor(theta[-1] / pitch)
+            if n1 > self.last_index[k]:
+                t_cross = float(np.interp(n1 * pitch, theta, times))
+                omega = max(abs(float(theta[-1] - theta[0])) / (now - float(times[0])), 1e-6)
+                t_edge = t_cross + self.tooth_error[k, n1 % p.teeth] / omega
+                t_edge += p.edge_jitter_s * float(self.rng.standard_normal())
+                t_edge = math.floor(t_edge / p.timer_resolution_s) * p.timer_resolution_s
+                span = t_edge - self.last_time[k]
+                if math.isfinite(span) and span > 0.0:
+                    self.speed[k] = (n1 - self.last_index[k]) * pitch / span
+                self.last_index[k], self.last_time[k] = n1, t_edge
+            else:
+                idle = now - self.last_time[k]
+                if idle > p.timeout_s:
+                    self.speed[k] = 0.0
+                elif idle > 0.0:
+                    self.speed[k] = min(self.speed[k], pitch / idle)
+        return self.speed.copy()
+
+
+def suspension_travel_mm(travel_m: FloatArray, noise_mm: float,
+                         rng: np.random.Generator) -> FloatArray:
+    """Wire sensor readings (mm, compression positive)."""
+    out: FloatArray = travel_m * 1000.0 + noise_mm * rng.standard_normal(4)
+    return out
+
+
+def imu_accel(ax: float, az: float, pitch: float, params: ImuParams, gravity: float,
+              rng: np.random.Generator) -> tuple[float, float, float]:
+    """Specific force along the body axes (longitudinal, lateral, vertical), m/s^2.
+
+    Pitch is nose-up positive; with `pitch_gravity` the body-fixed sensor sees gravity
+    through the pitch angle, as a real one does.
+    """
+    n = params.noise_m_s2 * rng.standard_normal(3)
+    if params.pitch_gravity:
+        s, c = math.sin(pitch), math.cos(pitch)
+        fx = ax * c + (az + gravity) * s
+        fz = -ax * s + (az + gravity) * c
+    else:
+        fx, fz = ax, az + gravity
+    return fx + float(n[0]), float(n[1]), fz + float(n[2])
+
+
+@dataclass(frozen=True)
+class GpsSample:
+    """One GPS epoch as the logger reports it."""
+
+    lat_min: float
+    lon_min: float
+    speed_kn: float
+    heading_deg: float
+    time_of_week_s: float
+    time_since_midnight_s: float
+    satellites: int
+    solution_type: int
+    position_quality: int
+    gps_week: int
+
+
+class Gps:
+    """RTK GPS logger: delayed, noisy fixes of the true position on the route."""
+
+    def __init__(self, params: GpsParams, route: RouteMap, rng: np.random.Generator,
+                 period_s: float, history_s: float = 1.0) -> None:
+        self.p = params
+        self.route = route
+        self.rng = rng
+        self.phi = math.exp(-period_s / params.position_correlation_s)
+        self.err = params.position_noise_m * rng.standard_normal(2)
+        self._hist: deque[tuple[float, float, float]] = deque(
+            maxlen=max(int(history_s / period_s * 10), 16))
+
+    def record(self, t: float, station: float, speed: float) -> None:
+        """Store the true station and speed at `t` (called every plant step)."""
+        self._hist.append((t, station, speed))
+
+    def _truth_at(self, epoch: float) -> tuple[float, float]:
+        """Station and speed at `epoch`, interpolated in the history (held at its ends)."""
+        hist = self._hist
+        later = hist[-1]
+        for rec in reversed(hist):
+            if rec[0] <= epoch:
+                if later[0] <= rec[0]:
+                    return rec[1], rec[2]
+                f = (epoch - rec[0]) / (later[0] - rec[0])
+                return rec[1] + f * (later[1] - rec[1]), rec[2] + f * (later[2] - rec[2])
+            later = rec
+        return hist[0][1], hist[0][2]
+
+    def sample(self, now: float) -> GpsSample:
+        """The fix reported at `now` (epoch `now - latency`)."""
+        p = self.p
+        epoch = now - p.latency_s
+        station, speed = self._truth_at(epoch)
+        drive = math.sqrt(1.0 - self.phi**2) * p.position_noise_m
+        self.err = self.phi * self.err + drive * self.rng.standard_normal(2)
+        east, north = self.route.position(station)
+        lat, lon = self.route.to_latlon_min(float(east) + self.err[0],
+                                            float(north) + self.err[1])
+        heading = (self.route.heading_deg(station)
+                   + p.heading_noise_deg * float(self.rng.standard_normal())) % 360.0
+        speed_kn = max(speed + p.speed_noise_m_s * float(self.rng.standard_normal()), 0.0)
+        tow = (p.start_time_of_week_s + epoch) % (7 * SECONDS_PER_DAY)
+        utc = (tow - p.leap_seconds) % SECONDS_PER_DAY
+        return GpsSample(float(lat), float(lon), speed_kn / KNOT_M_S, heading, tow, utc,
+                         p.satellites, p.solution_type, p.position_quality, p.gps_week)
