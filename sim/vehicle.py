@@ -113,6 +113,25 @@ def constants(p: PlantParams) -> Constants:
         d_j=dt.halfshaft_inertia_right_kgm2 - dt.halfshaft_inertia_left_kgm2, m_eff=m_eff)
 
 
+def resistance_force(p: PlantParams, speed: FloatArray | float) -> FloatArray:
+    """Drag (eq 14) plus rolling resistance (eq 15) of the whole vehicle, forward motion."""
+    r = p.resistance
+    v = np.asarray(speed, dtype=np.float64)
+    drag = 0.5 * r.air_density_kg_m3 * r.cda_m2 * v * v
+    roll = (r.rolling_f0 + r.rolling_f2_s2_m2 * v * v) * p.mass.total_kg * r.gravity_m_s2
+    out: FloatArray = drag + roll
+    return out
+
+
+def reference_accel(p: PlantParams, torque_nm: FloatArray | float,
+                    speed: FloatArray | float) -> FloatArray:
+    """Flat-road acceleration of the rigid vehicle (eq 37, with the drivetrain inertia)."""
+    d = p.drivetrain
+    drive = d.gear_ratio * d.efficiency * np.asarray(torque_nm) / p.wheels.radius_rear_m
+    out: FloatArray = (drive - resistance_force(p, speed)) / constants(p).m_eff
+    return out
+
+
 def smooth_pos(x: ca.SX, eps: float) -> ca.SX:
     """Smooth max(0, x)."""
     return 0.5 * (x + ca.sqrt(x * x + eps * eps))
