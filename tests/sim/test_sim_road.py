@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -34,7 +35,7 @@ def ramp_length(env: EnvelopeParams, height: float) -> float:
     point, d(x*) = b_c - height; the two cams are l_s apart."""
     a, b, c = env.half_length_m, env.half_height_m, env.shape
     x_star = a * (1.0 - ((b - height) / b) ** c) ** (1.0 / c)
-    return x_star + env.cam_spacing_m
+    return float(x_star + env.cam_spacing_m)
 
 
 @pytest.mark.parametrize("height", [0.01, 0.02, 0.05])
@@ -106,10 +107,10 @@ def test_iso8608_psd_matches_the_class(env: EnvelopeParams) -> None:
 
 
 def test_iso8608_is_seeded_and_partially_coherent() -> None:
-    kw = dict(n_min=0.02, n_max=5.0, track_m=1.09, coherence_decay=2.0)
-    a = road.iso8608(1000.0, 0.01, "A", seed=7, **kw)  # type: ignore[arg-type]
-    b = road.iso8608(1000.0, 0.01, "A", seed=7, **kw)  # type: ignore[arg-type]
-    c = road.iso8608(1000.0, 0.01, "A", seed=8, **kw)  # type: ignore[arg-type]
+    kw: dict[str, Any] = {"n_min": 0.02, "n_max": 5.0, "track_m": 1.09, "coherence_decay": 2.0}
+    a = road.iso8608(1000.0, 0.01, "A", seed=7, **kw)
+    b = road.iso8608(1000.0, 0.01, "A", seed=7, **kw)
+    c = road.iso8608(1000.0, 0.01, "A", seed=8, **kw)
     assert np.array_equal(a.left, b.left) and np.array_equal(a.right, b.right)
     assert not np.allclose(a.left, c.left)
     f, pxy = csd(a.left, a.right, fs=100.0, nperseg=4096)

@@ -109,7 +109,7 @@ def test_north_coordinate_matches_the_meridian_arc_to_a_millimetre() -> None:
     a, e2 = rt.WGS84_A, rt.WGS84_E2
 
     def meridian_radius(phi: float) -> float:
-        return a * (1 - e2) / (1 - e2 * math.sin(phi) ** 2) ** 1.5
+        return float(a * (1 - e2) / (1 - e2 * math.sin(phi) ** 2) ** 1.5)
 
     for dist in (100.0, 1000.0, 3000.0):
         lat, lon = rt.enu_to_latlon_min(0.0, dist, *BASE)
