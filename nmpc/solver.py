@@ -23,6 +23,7 @@ the "quadgw.nmpc" logger. The returned sequence is clipped to the box as a final
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -34,7 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gateway.casadi_build import compiled
-from nmpc.model import N_STATES, ModelParams
+from nmpc.model import N_STATES, ModelParams, steady_state
 from nmpc.ocp import (
     NmpcSettings,
     Ocp,
@@ -48,6 +49,9 @@ __all__ = ["NmpcSettings", "RtiController", "SolveResult"]
 
 FloatArray = NDArray[np.float64]
 _LOG = logging.getLogger("quadgw.nmpc")
+# hpipm (CasADi 3.8.2) keeps returning its first solution when evaluated through a
+# function buffer, while reporting success: it goes through the ordinary call instead
+_NO_BUFFER = frozenset({"hpipm"})
 LOG_INTERVAL_S = 5.0
 
 
@@ -128,9 +132,21 @@ class RtiController:
         self._times = o.grid.node_times
         self._starts = o.grid.control_starts
         self._weights = weight_vector(s)
+        self._budget_ms = s.budget_ms
         self._u = np.zeros(n)
         self.failures: dict[str, int] = {}
         self._last_log: dict[str, float] = {}
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """One untimed solve: the first evaluation of each function allocates (~1 ms)."""
+        x0 = steady_state(10.0, 0.0, self.params)
+        self._budget_ms = math.inf
+        self.solve(x0, np.zeros(self.preview_shape), np.zeros(self.n_pending), 0.0, 0.0)
+        self._budget_ms = self.settings.budget_ms
+        self.reset()
+        self.failures.clear()
+        self._last_log.clear()
 
     # Shapes ---------------------------------------------------------------------------
     def preview_times(self) -> FloatArray:
@@ -204,6 +220,10 @@ class RtiController:
     def _solve_qp(self, h: FloatArray, g: FloatArray, lb: FloatArray, ub: FloatArray,
                   ) -> tuple[FloatArray, bool]:
         qp = self._qp
+        if self.settings.qp_solver in _NO_BUFFER:
+            n = len(g)
+            sol = qp.fn.call({"h": h.reshape(n, n), "g": g, "lbx": lb, "ubx": ub})
+            return np.array(sol["x"]).ravel(), bool(qp.fn.stats().get("success", False))
         qp.args[0][:] = h
         qp.args[1][:] = g
         qp.args[5][:] = lb
@@ -241,8 +261,8 @@ class RtiController:
             if not np.isfinite(cost):
                 raise _Failure("nan_output", "non-finite cost")
             elapsed = (time.perf_counter() - t0) * 1e3
-            if elapsed > self.settings.budget_ms:
-                raise _Failure("budget", f"{elapsed:.3f} ms > {self.settings.budget_ms} ms")
+            if elapsed > self._budget_ms:
+                raise _Failure("budget", f"{elapsed:.3f} ms > {self._budget_ms} ms")
         except _Failure as exc:
             return self._fail(exc.reason, str(exc), done, t0)
         except Exception as exc:  # the control loop must survive anything

@@ -10,7 +10,9 @@ from nmpc.solver import NmpcSettings, RtiController
 
 @pytest.fixture(scope="session")
 def ctrl() -> RtiController:
-    return RtiController(NmpcSettings())
+    # a generous budget: the tests check results, a loaded CI machine must not turn
+    # them into budget failures (the budget path has its own test)
+    return RtiController(NmpcSettings(budget_ms=1e3))
 
 
 @pytest.fixture(scope="session")
