@@ -97,7 +97,7 @@ def qp_options(name: str, n: int) -> dict[str, Any]:
     if name == "qpoases":
         return {"printLevel": "none", "sparse": False, "error_on_fail": False}
     if name == "osqp":
-        return {"osqp": {"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7, "polish": True},
+        return {"osqp": {"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7, "polish": False},
                 "error_on_fail": False}
     if name == "hpipm":  # one stage, every variable a 'state' with box bounds
         return {"N": 0, "nx": [n], "nu": [0], "ng": [0], "error_on_fail": False}
