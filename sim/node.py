@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gateway.codec import Codec
+from gateway.e2e import next_counter
 from gateway.log import RateLimitedLog
 from gateway.messages import MessageSpec
 from sim import vehicle as veh
@@ -32,6 +33,7 @@ from sim.sensors import Gps, GpsSample, WheelSpeedSensors, imu_accel, suspension
 
 PLANT_NODES = ("VCU", "INV", "WSS", "SUSP", "VBOX", "IMU")
 _LOG = logging.getLogger("quadgw.plant")
+_PAYLOAD_CACHE = 4096
 
 FloatArray = NDArray[np.float64]
 TRUTH_FIELDS = ("time", "station", "speed", "accel", "pitch", "heave", "torque_applied",
@@ -67,36 +69,6 @@ class PlantNode:
         self.codec = codec or Codec()
         self.dt = params.integration.step_s
         self.specs = self._schedule()
-        self.rng = np.random.default_rng(seed)
-        v0 = scenario.initial_speed_m_s
-        self.driver = driver_start(scenario.driver, v0)
-        self.driver, self.request, self.comfort = driver_step(
-            scenario.driver, self.driver, 0.0, v0, scenario.start_station_m)
-        x0 = veh.initial_state(params, scenario.start_station_m, v0, self.request)
-        self.vehicle = veh.Vehicle(params, EffectiveRoad(scenario.road, params.envelope), x0,
-                                   cache_dir=cache_dir)
-        self.inverter = Inverter(params, self.codec, self.request)
-        n = params.integration.substeps
-        self._sub_t: FloatArray = np.arange(n, dtype=np.float64) * (self.dt / n)
-        self._edge_t: FloatArray = np.arange(n + 1, dtype=np.float64) * (self.dt / n)
-        sp = params.sensors
-        self.wheels = WheelSpeedSensors(sp.wheel_speed, self.rng, x0[veh.ANGLE:veh.ANGLE + 4],
-                                        0.0)
-        gps_period = min((s.period_s for s in self.specs if "VBOX" in s.senders),
-                         default=self.dt)
-        self.gps = Gps(sp.gps, scenario.route, self.rng, gps_period)
-        self.gps.record(0.0, float(x0[veh.XB]), v0)
-        self.wheel_speed = x0[veh.OMEGA:veh.OMEGA + 4].copy()
-        self.t = 0.0
-        self.k = 0
-        self.send_errors = 0
-        self.frames_sent = 0
-        self._started = False
-        self._gps_cache: tuple[int, GpsSample] | None = None
-        self._rlog = RateLimitedLog(_LOG)
-        self._rows = np.empty((1024, len(TRUTH_FIELDS)))
-        self._n_rows = 0
-        self._truth: Truth | None = None
         self._ranges = {s.name: self._signal_ranges(s.name) for s in self.specs}
         self._defs = {s.name: self.codec.db.get_message_by_name(s.name) for s in self.specs}
         self._builders: dict[str, Callable[[], dict[str, float]]] = {
@@ -107,6 +79,44 @@ class PlantNode:
         missing = [s.name for s in self.specs if s.name not in self._builders]
         if missing:
             raise ValueError(f"plant: no signal source for DBC message(s) {missing}")
+        n = params.integration.substeps
+        self._sub_t: FloatArray = np.arange(n, dtype=np.float64) * (self.dt / n)
+        self._edge_t: FloatArray = np.arange(n + 1, dtype=np.float64) * (self.dt / n)
+        self._gps_period = min((s.period_s for s in self.specs if "VBOX" in s.senders),
+                               default=self.dt)
+        self._rlog = RateLimitedLog(_LOG)
+        self.vehicle = veh.Vehicle(params, EffectiveRoad(scenario.road, params.envelope),
+                                   np.zeros(veh.N_STATES), cache_dir=cache_dir)
+        self.send_errors = 0
+        self.frames_sent = 0
+        self._tx_counter: dict[str, int] = {}
+        self._payloads: dict[tuple[object, ...], bytes] = {}
+        self.reset(seed)
+
+    def reset(self, seed: int = 0) -> None:
+        """Restart the scenario at t = 0 (the compiled model and the codec are kept)."""
+        params, scenario = self.params, self.scenario
+        self.rng = np.random.default_rng(seed)
+        v0 = scenario.initial_speed_m_s
+        self.driver = driver_start(scenario.driver, v0)
+        self.driver, self.request, self.comfort = driver_step(
+            scenario.driver, self.driver, 0.0, v0, scenario.start_station_m)
+        x0 = veh.initial_state(params, scenario.start_station_m, v0, self.request)
+        self.vehicle.reset(x0)
+        self.inverter = Inverter(params, self.codec, self.request)
+        sp = params.sensors
+        self.wheels = WheelSpeedSensors(sp.wheel_speed, self.rng, x0[veh.ANGLE:veh.ANGLE + 4],
+                                        0.0)
+        self.gps = Gps(sp.gps, scenario.route, self.rng, self._gps_period)
+        self.gps.record(0.0, float(x0[veh.XB]), v0)
+        self.wheel_speed = x0[veh.OMEGA:veh.OMEGA + 4].copy()
+        self.t = 0.0
+        self.k = 0
+        self._started = False
+        self._gps_cache: tuple[int, GpsSample] | None = None
+        self._rows = np.empty((1024, len(TRUTH_FIELDS)))
+        self._n_rows = 0
+        self._truth: Truth | None = None
 
     # ---- schedule -------------------------------------------------------------------
     def _schedule(self) -> list[MessageSpec]:
@@ -123,7 +133,8 @@ class PlantNode:
                 seen.add(spec.name)
                 out.append((spec, every))
         out.sort(key=lambda se: se[0].frame_id)
-        self._every = {spec.name: every for spec, every in out}
+        cycle = math.lcm(*(every for _, every in out)) if out else 1
+        self._due = [[spec for spec, every in out if k % every == 0] for k in range(cycle)]
         return [spec for spec, _ in out]
 
     def _signal_ranges(self, name: str) -> dict[str, tuple[float, float]]:
@@ -173,17 +184,16 @@ class PlantNode:
         self._truth = None
 
     def _emit(self) -> None:
-        for spec in self.specs:
-            if self.k % self._every[spec.name]:
-                continue
-            values = self._builders[spec.name]()
-            rng = self._ranges[spec.name]
+        for spec in self._due[self.k % len(self._due)]:
+            name = spec.name
+            values = self._builders[name]()
+            rng = self._ranges[name]
             for key, v in values.items():
                 lo, hi = rng[key]
                 if not lo <= v <= hi:
                     values[key] = min(max(v, lo), hi)
             if spec.protected:
-                msg = self.codec.encode(spec.name, values, timestamp=self.t)
+                msg = self._protected(spec, values)
             else:  # fast path: values are already clipped to the DBC ranges
                 data = self._defs[spec.name].encode(values, strict=False)
                 msg = can.Message(arbitration_id=spec.frame_id, data=data,
@@ -195,6 +205,23 @@ class PlantNode:
                 self.send_errors += 1
                 self._rlog.warning("send", "send failed, frame dropped", frame=spec.name,
                                    error=str(exc), count=self.send_errors)
+
+    def _protected(self, spec: MessageSpec, values: dict[str, float]) -> can.Message:
+        """Encode through the codec (counter + CRC), our own alive-counter sequence; the
+        payloads of unchanged values repeat every counter cycle and are reused."""
+        last = self._tx_counter.get(spec.name)
+        counter = 0 if last is None else next_counter(last)
+        self._tx_counter[spec.name] = counter
+        key = (spec.name, counter, *values.values())
+        data = self._payloads.get(key)
+        if data is None:
+            msg = self.codec.encode(spec.name, values, timestamp=self.t, counter=counter)
+            if len(self._payloads) > _PAYLOAD_CACHE:
+                self._payloads.clear()
+            self._payloads[key] = bytes(msg.data)
+            return msg
+        return can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False,
+                           timestamp=self.t, dlc=spec.dlc)
 
     @property
     def truth(self) -> Truth:

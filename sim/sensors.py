@@ -42,27 +42,35 @@ class WheelSpeedSensors:
         self.pitch = 2.0 * math.pi / params.teeth
         err = rng.normal(0.0, params.tooth_pitch_error_rel * self.pitch, (4, params.teeth))
         self.tooth_error = err - err.mean(axis=1, keepdims=True)  # the ring closes
-        self.last_index = np.floor(np.asarray(angles) / self.pitch).astype(np.int64)
-        self.last_time = np.full(4, -math.inf)
-        self.speed = np.zeros(4)
+        self.last_index = [math.floor(a / self.pitch) for a in np.asarray(angles).tolist()]
+        self.last_time = [-math.inf] * 4
+        self.speed = [0.0] * 4
         self._started = now
 
     def update(self, times: FloatArray, angles: FloatArray) -> FloatArray:
         """New speeds (rad/s) from wheel angles (4, m) at increasing `times` (m,)."""
         p, pitch = self.p, self.pitch
-        now = float(times[-1])
-        for k in range(4):
-            theta = angles[k]
-            n1 = math.floor(theta[-1] / pitch)
-            if n1 > self.last_index[k]:
-                t_cross = float(np.interp(n1 * pitch, theta, times))
-                omega = max(abs(float(theta[-1] - theta[0])) / (now - float(times[0])), 1e-6)
-                t_edge = t_cross + self.tooth_error[k, n1 % p.teeth] / omega
-                t_edge += p.edge_jitter_s * float(self.rng.standard_normal())
-                t_edge = math.floor(t_edge / p.timer_resolution_s) * p.timer_resolution_s
+        tl = times.tolist()
+        now, span_t = tl[-1], tl[-1] - tl[0]
+        jitter = (p.edge_jitter_s * self.rng.standard_normal(4)).tolist()
+        res = p.timer_resolution_s
+        for k, th in enumerate(angles.tolist()):
+            n1 = math.floor(th[-1] / pitch)
+            last = self.last_index[k]
+            if n1 > last:
+                target = n1 * pitch
+                j = len(th) - 2
+                while j > 0 and th[j] >= target:  # the substep where the angle passes it
+                    j -= 1
+                rise = th[j + 1] - th[j]
+                frac = min(max((target - th[j]) / rise, 0.0), 1.0) if rise > 0.0 else 1.0
+                t_cross = tl[j] + frac * (tl[j + 1] - tl[j])
+                omega = max(abs(th[-1] - th[0]) / span_t, 1e-6)
+                t_edge = t_cross + float(self.tooth_error[k, n1 % p.teeth]) / omega + jitter[k]
+                t_edge = math.floor(t_edge / res) * res
                 span = t_edge - self.last_time[k]
                 if math.isfinite(span) and span > 0.0:
-                    self.speed[k] = (n1 - self.last_index[k]) * pitch / span
+                    self.speed[k] = (n1 - last) * pitch / span
                 self.last_index[k], self.last_time[k] = n1, t_edge
             else:
                 idle = now - self.last_time[k]
@@ -70,7 +78,7 @@ class WheelSpeedSensors:
                     self.speed[k] = 0.0
                 elif idle > 0.0:
                     self.speed[k] = min(self.speed[k], pitch / idle)
-        return self.speed.copy()
+        return np.array(self.speed)
 
 
 def suspension_travel_mm(travel_m: FloatArray, noise_mm: float,

@@ -366,9 +366,8 @@ class Vehicle:
         self._cmd = np.zeros(n)
         self._road = np.zeros(8 * (2 * n + 1))
         self._traj = np.tile(self._x, n)
-        w0, tb0 = road.sample(self.wheel_stations_of(self._x)[:, None])
-        u0 = np.concatenate(([self._x[TM]], w0[:, 0], tb0[:, 0]))
-        self._acc = np.asarray(build_ode(params)(self._x, u0)[1], dtype=np.float64).ravel()
+        self._ode = build_ode(params)
+        self._acc = np.zeros(2)
         buf: Any
         buf, self._eval = self._fn.buffer()
         for i, arr in enumerate((self._x, self._cmd, self._road)):
@@ -378,6 +377,15 @@ class Vehicle:
         self._buf = buf
         self._road_view = self._road.reshape((8, 2 * n + 1), order="F")
         self.traj = self._traj.reshape((N_STATES, n), order="F")
+        self.reset(state)
+
+    def reset(self, state: FloatArray) -> None:
+        """Set the state (and the outputs that go with it) without rebuilding the step."""
+        self._x[:] = state
+        self.traj[:] = self._x[:, None]
+        w0, tb0 = self.road.sample(self.wheel_stations_of(self._x)[:, None])
+        u0 = np.concatenate(([self._x[TM]], w0[:, 0], tb0[:, 0]))
+        self._acc[:] = np.asarray(self._ode(self._x, u0)[1], dtype=np.float64).ravel()
 
     @property
     def x(self) -> FloatArray:
