@@ -129,8 +129,8 @@ class ModelParams:
             raise ValueError("ModelParams.cg_to_front must lie inside the wheelbase")
         if self.mass_sprung <= 0.0:
             raise ValueError("ModelParams: unsprung masses exceed the total mass")
-        if not self.cg_height > max(self.radius_front, self.radius_rear) * 0.5:
-            raise ValueError("ModelParams.cg_height is implausibly low")
+        if self.sprung_cg_height <= 0.0 or not 0.0 < self.sprung_cg_to_front < self.wheelbase:
+            raise ValueError("ModelParams: the sprung centre of mass falls outside the body")
 
     # Derived quantities -------------------------------------------------------------
     @property
@@ -166,8 +166,9 @@ class ModelParams:
         return torque * self.gear_ratio * self.efficiency / self.radius_rear
 
 
+@functools.lru_cache(maxsize=16)
 def _corner_table(p: ModelParams) -> dict[str, FloatArray]:
-    """Per-corner constants in CORNERS order."""
+    """Per-corner constants in CORNERS order (cached: do not modify)."""
     front, rear = (0, 1), (2, 3)
 
     def per(fv: float, rv: float) -> FloatArray:
@@ -220,7 +221,14 @@ def reference_accel(torque_request: float, v: float, params: ModelParams) -> flo
 
 
 def dynamics(x: Any, torque_cmd: Any, w: Any, tan_beta: Any, p: ModelParams) -> Any:
-    """State derivative (CasADi SX/MX): x (22), motor command, road w (4), tan(beta) (4)."""
+    """State derivative (CasADi SX/MX): x (22), motor command, road w (4), tan(beta) (4).
+
+    Body: eq 12 (longitudinal, all four bushings and drag eq 14), eq 5 (heave), pitch
+    moment of the suspension and bushing forces and the drive reaction. Hubs: eq 17
+    (longitudinal, bushing eq 13, tyre eq 11 resolved normal to the road, rolling
+    resistance eq 15, rear drive force; apparent mass eq 16) and eq 10 (vertical,
+    suspension eq 6-7 linear, tyre eq 11). Motor: eq 27.
+    """
     c = _corner_table(p)
     v, z_b, pitch, z_b_dot, pitch_dot = x[0], x[1], x[2], x[3], x[4]
     t_m = x[IX_TM]
@@ -280,18 +288,20 @@ def body_accel(x: Any, p: ModelParams) -> Any:
 
 
 @functools.lru_cache(maxsize=16)
-def _steady_solver(p: ModelParams) -> tuple[ca.Function, FloatArray]:
-    """Residual of the quasi-steady equilibrium and its (constant) Jacobian's inverse."""
+def _steady_solver(p: ModelParams) -> FloatArray:
+    """Quasi-steady positions as q = Q @ [1, v^2, T]: the flat-road balance is affine."""
     q = ca.SX.sym("q", 10)  # z_b, pitch, dx (4), z_u (4)
     v = ca.SX.sym("v")
     torque = ca.SX.sym("T")
     x = ca.vertcat(v, q[0], q[1], 0, 0, q[2:6], ca.DM.zeros(4), q[6:10], ca.DM.zeros(4), torque)
     xdot = dynamics(x, torque, ca.DM.zeros(4), ca.DM.zeros(4), p)
     res = ca.vertcat(xdot[IX_ZB_DOT], xdot[IX_PITCH_DOT], xdot[IX_DX_DOT], xdot[IX_ZU_DOT])
-    fn = ca.Function("steady_res", [q, v, torque], [res])
-    jac = ca.Function("steady_jac", [q], [ca.jacobian(res, q)])
-    inv = np.linalg.inv(np.array(jac(np.zeros(10))))
-    return fn, inv
+    fn = ca.Function("steady_res", [q, v, torque], [res, ca.jacobian(res, q)])
+    cols = []
+    for v_i, t_i in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0)):
+        r, jac = fn(np.zeros(10), v_i, t_i)
+        cols.append(-np.linalg.solve(np.array(jac), np.array(r).ravel()))
+    return np.column_stack([cols[0], cols[1] - cols[0], cols[2] - cols[0]])
 
 
 def steady_state(v: float, torque: float, params: ModelParams | None = None) -> FloatArray:
@@ -301,9 +311,7 @@ def steady_state(v: float, torque: float, params: ModelParams | None = None) -> 
     (load transfer included), all rates are zero and every mass shares the acceleration
     ``reference_accel(torque, v)`` (zero when the torque balances the resistances).
     """
-    p = params or ModelParams()
-    fn, inv = _steady_solver(p)
-    q = -inv @ np.array(fn(np.zeros(10), v, torque)).ravel()
+    q = _steady_solver(params or ModelParams()) @ np.array([1.0, v * v, torque])
     x = np.zeros(N_STATES)
     x[IX_V] = v
     x[IX_ZB], x[IX_PITCH] = q[0], q[1]

@@ -52,6 +52,7 @@ _LOG = logging.getLogger("quadgw.nmpc")
 # hpipm (CasADi 3.8.2) keeps returning its first solution when evaluated through a
 # function buffer, while reporting success: it goes through the ordinary call instead
 _NO_BUFFER = frozenset({"hpipm"})
+_H_REG = 1e-12  # added to the Gauss-Newton Hessian diagonal (typical entries 1e-5..1e-2)
 LOG_INTERVAL_S = 5.0
 
 
@@ -245,6 +246,7 @@ class RtiController:
             for _ in range(self.settings.iterations):
                 gn.args[0][:] = u
                 gn.eval()
+                gn.res[1][:: len(u) + 1] += _H_REG  # keeps the QP strictly convex
                 if not (np.isfinite(gn.res[1]).all() and np.isfinite(gn.res[2]).all()):
                     raise _Failure("nan_output", "non-finite Gauss-Newton matrices")
                 du, success = self._qp_step(gn.res[1], gn.res[2], lo - u, hi - u)
