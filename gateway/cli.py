@@ -15,9 +15,11 @@ from gateway.schema import ConfigError
 
 # Modules contributing subcommands, in the order `--help` lists them.
 _SUBCOMMAND_MODULES = (
-    "gateway.check_config",
-    "gateway.logcmd",
+    "gateway.daemon",
+    "gateway.demo",
     "gateway.analyze",
+    "gateway.logcmd",
+    "gateway.check_config",
 )
 
 

@@ -11,6 +11,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from gateway.schema import ConfigError, load_dataclass, read_yaml, rng
+from nmpc.model import ModelParams
+from nmpc.ocp import NmpcSettings
+from sim.params import EnvelopeParams
 
 DEFAULT_CONFIG = Path(__file__).with_name("default.yaml")
 
@@ -81,6 +84,17 @@ class LoggingConfig:
 
 
 @dataclass(frozen=True)
+class ControllerConfig:
+    """The controller: the NMPC (settings and prediction-model parameters) or passive."""
+
+    kind: str = field(default="nmpc", metadata={"choices": ("nmpc", "passive")})
+    nmpc: NmpcSettings = field(default_factory=NmpcSettings)
+    model: ModelParams = field(default_factory=ModelParams)
+    envelope: EnvelopeParams = field(default_factory=lambda: EnvelopeParams(
+        half_length_m=0.29, half_height_m=0.14, shape=1.9, cam_spacing_m=0.08, grid_m=0.005))
+
+
+@dataclass(frozen=True)
 class GatewayConfig:
     """The whole configuration file."""
 
@@ -88,6 +102,7 @@ class GatewayConfig:
     loop: LoopConfig = field(default_factory=LoopConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     route: RouteConfig = field(default_factory=RouteConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import itertools
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import can
@@ -25,6 +25,7 @@ from gateway.core import Controller, CycleRecord, GatewayCore
 from gateway.store import LatestValueStore
 
 _CHANNELS = itertools.count()
+LOCKSTEP_BUDGET_MS = 1e4
 
 
 @dataclass
@@ -48,19 +49,25 @@ class LockstepResult:
 
 def run_lockstep(cfg: GatewayConfig, scenario: Any, plant_params: Any, seed: int = 0,
                  controller: Controller | None = None, duration: float | None = None,
-                 record: Callable[[can.Message], None] | None = None,
+                 record: Callable[[can.Message], object] | None = None,
                  progress: Callable[[float, float], None] | None = None,
                  hook: Callable[[float, GatewayCore, Any], None] | None = None) -> LockstepResult:
     """Run `scenario` with the plant and the gateway in lockstep; return the run's data.
 
     `record` receives every frame in bus order (a trace writer); `hook(t, core, plant)` is
-    called before each gateway cycle (fault injection in tests).
+    called before each gateway cycle (fault injection in tests). The solver's wall-clock
+    budget is lifted (simulated time does not wait for it), so that a run depends on its
+    inputs only; budget overruns are tested on purpose elsewhere.
     """
     from sim.node import PlantNode
 
+    cfg = replace(cfg, controller=replace(
+        cfg.controller, nmpc=replace(cfg.controller.nmpc, budget_ms=LOCKSTEP_BUDGET_MS)))
+
     channel = f"quadgw-lockstep-{next(_CHANNELS)}"
-    opts = {"interface": "virtual", "channel": channel, "preserve_timestamps": True}
-    plant_bus, gw_bus, mon_bus = can.Bus(**opts), can.Bus(**opts), can.Bus(**opts)
+    plant_bus, gw_bus, mon_bus = (
+        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        for _ in range(3))
     try:
         codec = Codec()
         store = LatestValueStore(RxChecker(codec, cfg.logging.rate_limit_s))
@@ -68,7 +75,7 @@ def run_lockstep(cfg: GatewayConfig, scenario: Any, plant_params: Any, seed: int
         plant = PlantNode(plant_params, scenario, plant_bus, seed=seed)
         period = core.period
         end = scenario.duration_s if duration is None else duration
-        n = int(round(end / period))
+        n = round(end / period)
         frames: list[can.Message] = []
         records: list[CycleRecord] = []
         gw_wall = 0.0

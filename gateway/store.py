@@ -75,7 +75,7 @@ class LatestValueStore:
             return bad
 
 
-class RxListener(can.Listener):  # type: ignore[misc]
+class RxListener(can.Listener):
     """Feeds the store from a python-can Notifier; survives errors in its thread."""
 
     def __init__(self, store: LatestValueStore, now: Callable[[], float],

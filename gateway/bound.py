@@ -1,0 +1,220 @@
+"""The physical bound: the best correction any controller with this actuator could give.
+
+With a 100 ms pure delay and a 160 ms lag, part of the bump response cannot be cancelled
+by any controller. The bound is what a non-causal controller with perfect knowledge of
+plant and road reaches: the whole correction sequence (one value per gateway period) is
+optimised offline for the scenario, within the same limits as the safety layer
+(absolute, motor torque, per-frame rate and per-window change), and every candidate is
+checked on the plant itself, through the bus and the gateway's limiter, in lockstep.
+
+Method: iterated least squares on the plant. The response of the window's acceleration
+error to the correction is linearised as a convolution with the plant's measured pulse
+response (two lockstep runs: a correction step and none, differenced); each iteration runs
+the plant with the current sequence, measures the residual (body acceleration minus the
+eq-37 reference over the KPI window, eq 45) and solves the constrained quadratic program
+for the update (CasADi conic, OSQP); a step that does not lower the measured RMS is
+halved. The objective is the RMS acceleration error (eq 45) plus a small penalty on the
+speed oscillation; VDV and the other KPIs are reported as they come out.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from gateway.analyze import analyze_trace, decode_frames
+from gateway.config import GatewayConfig
+from gateway.core import ControlOutput, GatewayCore
+from gateway.estimator import Estimate
+from gateway.lockstep import run_lockstep
+from gateway.safety import correction_bounds
+
+FloatArray = np.ndarray
+
+
+@dataclass
+class Schedule:
+    """A correction sequence: value `u[k]` commanded at time `t0 + k * dt`, zero outside."""
+
+    t0: float
+    dt: float
+    u: FloatArray
+
+    def at(self, t: float) -> float:
+        """The correction commanded at time `t`."""
+        k = round((t - self.t0) / self.dt)
+        return float(self.u[k]) if 0 <= k < self.u.size else 0.0
+
+
+class BoundController:
+    """Replays a schedule through the gateway (its limiter and the bus still apply)."""
+
+    def __init__(self, schedule: Schedule) -> None:
+        self.schedule = schedule
+        self.node_times = np.zeros(1)
+        self.t = 0.0
+
+    def hook(self, t: float, core: GatewayCore, plant: Any) -> None:
+        """Lockstep hook: learn the cycle's time."""
+        self.t = t
+
+    def step(self, est: Estimate, preview: FloatArray, torque_request: float,
+             prev_correction: float) -> ControlOutput:
+        """The scheduled correction."""
+        return ControlOutput(self.schedule.at(self.t), True, "schedule")
+
+    def commanded(self, total_torque: float) -> None:
+        """Nothing to remember."""
+
+    def reset(self) -> None:
+        """Nothing to reset."""
+
+
+@dataclass
+class BoundResult:
+    """The optimised schedule and how it was found."""
+
+    schedule: Schedule
+    rms_history: list[float] = field(default_factory=list)
+
+    @property
+    def rms(self) -> float:
+        """The best measured RMS acceleration error."""
+        return min(self.rms_history)
+
+
+@dataclass
+class _Eval:
+    rms: float  # the KPI (eq 45) over the KPI window, as `analyze` computes it
+    err: FloatArray  # acceleration error at the window's distance samples
+    t: FloatArray  # time of each distance sample in this run
+    request: FloatArray  # torque request on the knots
+
+
+def _run(cfg: GatewayConfig, scenario: Any, params: Any, seed: int, sched: Schedule,
+         event: Any, vp: Any) -> Any:
+    ctrl = BoundController(sched)
+    run = run_lockstep(cfg, scenario, params, seed=seed, controller=ctrl, hook=ctrl.hook)
+    return analyze_trace(decode_frames(run.frames, "bound.log"), event=event, vp=vp)
+
+
+def _evaluate(res: Any, d_w: FloatArray, knots: FloatArray) -> _Eval:
+    """Error at fixed distances (so a small speed change does not shift the bump)."""
+    t = res.grid.t + res.grid.t0
+    err = res.signals.accel_body - res.accel_ref
+    d = np.maximum.accumulate(res.distance)
+    t_w = np.interp(d_w, d, t)
+    req = np.interp(knots, t, res.column("VCU_TorqueRequest.TorqueRequest"))
+    return _Eval(res.kpis["rms_acc_error"], np.interp(t_w, t, err), t_w, req)
+
+
+def optimise_bound(cfg: GatewayConfig, scenario: Any, params: Any, seed: int = 0,
+                   iterations: int = 8, lead_s: float = 0.8, probe_nm: float = 5.0,
+                   progress: Callable[[str], None] | None = None) -> Schedule:
+    """Optimise the correction sequence for `scenario`; return the best schedule."""
+    return optimise_bound_result(cfg, scenario, params, seed, iterations, lead_s, probe_nm,
+                                 progress).schedule
+
+
+def optimise_bound_result(cfg: GatewayConfig, scenario: Any, params: Any, seed: int = 0,
+                          iterations: int = 8, lead_s: float = 0.8, probe_nm: float = 5.0,
+                          progress: Callable[[str], None] | None = None) -> BoundResult:
+    """As `optimise_bound`, with the RMS of every accepted iterate."""
+    from gateway.demo import scenario_event, vehicle_constants
+
+    say = progress or (lambda _text: None)
+    event, vp = scenario_event(scenario, cfg), vehicle_constants(cfg)
+    dt = 0.01
+    zero = Schedule(0.0, dt, np.zeros(0))
+    base_res = _run(cfg, scenario, params, seed, zero, event, vp)
+    t_all = base_res.grid.t + base_res.grid.t0
+    in_w = (base_res.distance >= base_res.window[0]) & (base_res.distance <= base_res.window[1])
+    w0, w1 = float(t_all[in_w][0]), float(t_all[in_w][-1])
+    d_w = base_res.distance[in_w]
+    t0 = round(w0 - lead_s, 2)
+    n = round((w1 - t0) / dt) + 1
+    knots = t0 + np.arange(n) * dt
+    # The actuator's pulse response, measured on the plant while coasting before the event.
+    t_probe = round(t0 - 1.0, 2)
+    probe_res = _run(cfg, scenario, params, seed,
+                     Schedule(t_probe, dt, np.full(5, probe_nm)), event, vp)
+    lags = np.arange(n) * dt
+    e_base = np.interp(t_probe + lags, t_all, base_res.signals.accel_body - base_res.accel_ref)
+    tp_all = probe_res.grid.t + probe_res.grid.t0
+    e_probe = np.interp(t_probe + lags, tp_all,
+                        probe_res.signals.accel_body - probe_res.accel_ref)
+    h = (e_probe - e_base) / (5 * probe_nm)  # per N m per knot
+    h[lags > 1.0 - 1e-9] = 0.0
+    cur = _evaluate(base_res, d_w, knots)
+    say(f"bound: baseline RMS {cur.rms:.4f} m/s^2, {n} knots, {d_w.size} window samples")
+    u = np.zeros(n)
+    best = BoundResult(Schedule(t0, dt, u.copy()), [cur.rms])
+    lo, hi = _bounds(cfg, cur.request)
+    qp = _Qp(cfg, n, dt)
+    for it in range(iterations):
+        lag = cur.t[:, None] - knots[None, :]
+        G = np.where(lag >= -1e-9, np.interp(lag, lags, h, right=0.0), 0.0)
+        delta = qp.solve(G, cur.err, u, lo, hi)
+        scale = 1.0
+        for _ in range(3):
+            cand = np.clip(u + scale * delta, lo, hi)
+            ev = _evaluate(_run(cfg, scenario, params, seed, Schedule(t0, dt, cand), event, vp),
+                           d_w, knots)
+            if ev.rms < cur.rms:
+                u, cur = cand, ev
+                break
+            scale *= 0.5
+        else:
+            say(f"bound: iteration {it + 1}: no improvement, stopping")
+            break
+        best = BoundResult(Schedule(t0, dt, u.copy()), [*best.rms_history, cur.rms])
+        say(f"bound: iteration {it + 1}: RMS {cur.rms:.4f} m/s^2 (step {scale:g})")
+        if len(best.rms_history) > 2 and best.rms_history[-2] - cur.rms < 1e-3 * cur.rms:
+            break
+    return best
+
+
+def _bounds(cfg: GatewayConfig, request: FloatArray) -> tuple[FloatArray, FloatArray]:
+    pairs = [correction_bounds(float(r), cfg.safety) for r in request]
+    return np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
+
+
+class _Qp:
+    """min |r + G d|^2 + eps |u + d|^2 s.t. box, per-frame rate and per-window limits."""
+
+    def __init__(self, cfg: GatewayConfig, n: int, dt: float) -> None:
+        s = cfg.safety
+        rate = min(s.rate_up_nm_per_s, s.rate_down_nm_per_s) * dt
+        w = max(1, round(s.window_s / dt) - 1)
+        rows: list[tuple[int, int, float]] = []
+        self.lim: list[float] = []
+        for i in range(n):
+            for j in range(i + 1, min(n, i + w + 1)):
+                rows.append((i, j, rate if j == i + 1 else s.window_max_delta_nm))
+        self.rows = rows
+        a = np.zeros((len(rows), n))
+        for r, (i, j, _) in enumerate(rows):
+            a[r, i], a[r, j] = -1.0, 1.0
+        self.a = a
+        self.lim_vec = np.array([lim for _, _, lim in rows])
+        self.n = n
+        self.solver = ca.conic("quadgw_bound_qp", "osqp",
+                               {"h": ca.Sparsity.dense(n, n), "a": ca.DM(a).sparsity()},
+                               {"error_on_fail": False, "osqp": {"verbose": False,
+                                "eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000,
+                                "polish": True}})
+
+    def solve(self, G: FloatArray, r: FloatArray, u: FloatArray, lo: FloatArray,
+              hi: FloatArray) -> FloatArray:
+        """The update d of the sequence `u` (Gauss-Newton step of the QP above)."""
+        eps = 1e-5
+        h = G.T @ G + eps * np.eye(self.n)
+        g = G.T @ r + eps * u
+        au = self.a @ u
+        sol = self.solver(h=h, g=g, a=self.a, lba=-self.lim_vec - au, uba=self.lim_vec - au,
+                          lbx=lo - u, ubx=hi - u)
+        return np.asarray(sol["x"]).ravel()

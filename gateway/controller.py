@@ -1,0 +1,80 @@
+"""Controllers behind the gateway's `Controller` interface: the NMPC and a passive zero.
+
+`NmpcController` adapts the RTI solver (nmpc.solver) to the gateway: it builds the full
+prediction-model state from the estimate (the measured speed, suspension travels and
+motor torque; the unmeasured bushing and tyre states at their quasi-static values, eq 39
+style state order in nmpc.model) and keeps the history of the total torque commanded
+over the pure delay, which the solver propagates before its horizon starts.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from gateway.core import ControlOutput
+from gateway.estimator import Estimate
+from nmpc.model import IX_TM, ModelParams, steady_state, with_suspension_travel
+from nmpc.ocp import NmpcSettings
+from nmpc.solver import RtiController
+
+
+class NmpcController:
+    """The road-preview NMPC (paper Sections 3 and 6.2) behind the gateway interface."""
+
+    def __init__(self, settings: NmpcSettings, params: ModelParams) -> None:
+        self.settings, self.params = settings, params
+        self.solver = RtiController(settings, params)
+        self.node_times = np.asarray(self.solver.preview_times(), dtype=float)
+        self._pending: deque[float] = deque(maxlen=self.solver.n_pending)
+
+    def state_from(self, est: Estimate, torque_request: float) -> np.ndarray:
+        """Full model state from the estimate (quasi-static where unmeasured)."""
+        x = steady_state(max(est.speed, 0.0), est.motor_torque, self.params)
+        x = with_suspension_travel(x, np.asarray(est.travel_m), np.asarray(est.travel_rate),
+                                   self.params)
+        x[IX_TM] = est.motor_torque
+        return x
+
+    def pending(self, torque_request: float) -> np.ndarray:
+        """Total torque commanded over the last pure delay, oldest first."""
+        n = self.solver.n_pending
+        hist = list(self._pending)
+        fill = hist[0] if hist else torque_request
+        return np.array([fill] * (n - len(hist)) + hist, dtype=float)
+
+    def step(self, est: Estimate, preview: np.ndarray, torque_request: float,
+             prev_correction: float) -> ControlOutput:
+        """One RTI step; a failure comes back as ok=False with zero correction."""
+        x0 = self.state_from(est, torque_request)
+        res = self.solver.solve(x0, preview, self.pending(torque_request), torque_request,
+                                prev_correction)
+        return ControlOutput(res.correction if res.ok else 0.0, res.ok, res.status,
+                             res.solve_time_ms, res.iterations)
+
+    def commanded(self, total_torque: float) -> None:
+        """Record this cycle's total torque command (request + applied correction)."""
+        self._pending.append(total_torque)
+
+    def reset(self) -> None:
+        """Drop the warm start (the torque history is kept: it is what the car got)."""
+        self.solver.reset()
+
+
+class ZeroController:
+    """Passive vehicle: never corrects (same frames on the bus, correction zero)."""
+
+    def __init__(self, node_times: np.ndarray) -> None:
+        self.node_times = node_times
+
+    def step(self, est: Estimate, preview: np.ndarray, torque_request: float,
+             prev_correction: float) -> ControlOutput:
+        """Always zero."""
+        return ControlOutput(0.0, True, "passive")
+
+    def commanded(self, total_torque: float) -> None:
+        """Nothing to remember."""
+
+    def reset(self) -> None:
+        """Nothing to reset."""

@@ -1,0 +1,192 @@
+"""`quadgw run`: the gateway daemon on a real bus (socketcan can0 / vcan0, or virtual).
+
+Reception runs in python-can's Notifier thread into the latest-value store; the control
+loop runs on monotonic deadlines (scaled by `loop.time_scale`), calls `GatewayCore.cycle`
+and sends its frames right after the solve. Send errors (ENOBUFS, ENETDOWN) are counted
+and reported as the TX fault; the loop keeps going. SIGTERM / SIGINT: a final zero
+correction frame, traces flushed, bus closed, exit 0. Under systemd it notifies READY and
+pings the watchdog every half interval.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+import time
+from typing import Any
+
+import can
+
+from gateway import log as glog
+from gateway.clock import RateKeeper, ScaledClock
+from gateway.codec import Codec, RxChecker
+from gateway.config import GatewayConfig, load_config
+from gateway.core import GatewayCore
+from gateway.route import RouteMap
+from gateway.safety import FaultBit
+from gateway.schema import ConfigError
+from gateway.sdnotify import Notifier
+from gateway.store import LatestValueStore, RxListener
+
+_LOG = logging.getLogger("quadgw.daemon")
+
+
+def open_bus(cfg: GatewayConfig) -> can.BusABC:
+    """The configured python-can bus."""
+    if cfg.bus.interface == "virtual":
+        return can.Bus(interface="virtual", channel=cfg.bus.channel)
+    return can.Bus(interface="socketcan", channel=cfg.bus.channel)
+
+
+def load_route(cfg: GatewayConfig, source: str) -> RouteMap:
+    """The route map named in the config (a clear ConfigError if it cannot be read)."""
+    if cfg.route.map is None:
+        raise ConfigError(source, "route.map", "a route map CSV file (the preview needs one)")
+    try:
+        return RouteMap.load(cfg.route.map)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(source, "route.map", f"a readable route map ({exc})") from exc
+
+
+class Daemon:
+    """The real-time gateway: bus, listener, loop, safety, notifications, trace."""
+
+    def __init__(self, cfg: GatewayConfig, core: GatewayCore, bus: can.BusABC,
+                 clock: ScaledClock, recorder: Any = None) -> None:
+        self.cfg, self.core, self.bus, self.clock = cfg, core, bus, clock
+        self.recorder = recorder
+        self.stop_event = threading.Event()
+        self.tx_errors = 0
+        self._tx_failed = False
+        self._rlog = glog.RateLimitedLog(_LOG, cfg.logging.rate_limit_s)
+
+    def request_stop(self, *_: object) -> None:
+        """Signal handler: finish the current cycle and shut down."""
+        self.stop_event.set()
+
+    def send(self, msg: can.Message) -> bool:
+        """Send one frame; count and report failures instead of raising."""
+        try:
+            self.bus.send(msg, timeout=0.002)
+        except (can.CanError, OSError) as exc:
+            self.tx_errors += 1
+            self._tx_failed = True
+            self._rlog.warning("tx", "send failed", error=exc, count=self.tx_errors)
+            return False
+        if self.recorder is not None:
+            self.recorder.record(_stamped(msg))
+        return True
+
+    def run(self, duration: float | None = None) -> int:
+        """Run until stopped (or `duration` scaled seconds); return the exit code."""
+        store = self.core.store
+        listener = RxListener(store, self.clock.now,
+                              tap=self.recorder.record if self.recorder is not None else None)
+        notifier = can.Notifier(self.bus, [listener], timeout=0.05)
+        notify = Notifier()
+        rate = RateKeeper(self.clock, self.core.period, self.cfg.loop.max_lag_periods)
+        watchdog_every = notify.watchdog_s / 2 if notify.watchdog_s else None
+        last_ping = time.monotonic()
+        notify.ready()
+        _LOG.info(glog.kv("started", interface=self.cfg.bus.interface,
+                          channel=self.cfg.bus.channel, time_scale=self.clock.scale,
+                          controller=self.cfg.controller.kind))
+        try:
+            while not self.stop_event.is_set():
+                rate.wait()
+                extra = FaultBit.OVERRUN if rate.lagging else FaultBit.NONE
+                if self._tx_failed:
+                    extra |= FaultBit.TX
+                    self._tx_failed = False
+                for msg in self.core.cycle(self.clock.now(), extra):
+                    self.send(msg)
+                if watchdog_every and time.monotonic() - last_ping >= watchdog_every:
+                    notify.watchdog()
+                    last_ping = time.monotonic()
+                if duration is not None and self.clock.now() >= duration:
+                    break
+        finally:
+            notify.stopping()
+            self.send(self.core.zero_frame(self.clock.now()))
+            notifier.stop()
+            if self.recorder is not None:
+                self.recorder.stop()
+            self.bus.shutdown()
+            notify.close()
+            s, c = rate.stats, self.core.counters
+            _LOG.info(glog.kv("stopped", cycles=s.cycles, overruns=s.overruns,
+                              skipped=s.skipped, max_lateness_ms=s.max_lateness * 1e3,
+                              active_cycles=c.active_cycles, fault_cycles=c.fault_cycles,
+                              solver_failures=c.solver_failures, tx_errors=self.tx_errors,
+                              bad_frames=store.checker.stats.bad_total,
+                              listener_errors=listener.errors))
+        self.rate_stats = rate.stats
+        return 0
+
+
+def _stamped(msg: can.Message) -> can.Message:
+    """A copy of a sent frame stamped with wall-clock time, as candump would record it."""
+    return can.Message(arbitration_id=msg.arbitration_id, data=msg.data,
+                       is_extended_id=msg.is_extended_id, dlc=msg.dlc,
+                       timestamp=time.time(), channel=msg.channel)
+
+
+def add_subparser(sub: Any) -> None:
+    """Register the `run` subcommand."""
+    p = sub.add_parser(
+        "run", help="run the gateway daemon on a CAN bus (the program that runs in the car)",
+        description="Run the comfort gateway: receive wheel-speed, suspension, GPS, torque "
+                    "request and inverter frames, estimate, localise on the route map, "
+                    "preview the road, solve the NMPC and send the torque correction at the "
+                    "DBC's 100 Hz, with the status frame at 10 Hz. Stops cleanly on "
+                    "SIGTERM/SIGINT (a final zero correction is sent).")
+    p.add_argument("--config", metavar="FILE", help="YAML configuration (default: packaged)")
+    p.add_argument("--interface", choices=("virtual", "socketcan"),
+                   help="override bus.interface")
+    p.add_argument("--channel", help="override bus.channel (e.g. can0, vcan0)")
+    p.add_argument("--route", metavar="CSV", help="override route.map")
+    p.add_argument("--time-scale", type=float, metavar="S",
+                   help="override loop.time_scale (stretch every period by S)")
+    p.add_argument("--trace", metavar="FILE", help="override logging.trace (record frames)")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="stop after S (scaled) seconds instead of running until signalled")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    cfg = load_config(args.config)
+    source = args.config or "default config"
+    cfg = replace(
+        cfg,
+        bus=replace(cfg.bus, interface=args.interface or cfg.bus.interface,
+                    channel=args.channel or cfg.bus.channel),
+        loop=replace(cfg.loop, time_scale=args.time_scale or cfg.loop.time_scale),
+        route=replace(cfg.route, map=args.route or cfg.route.map),
+        logging=replace(cfg.logging, trace=args.trace or cfg.logging.trace))
+    if not 0.01 <= cfg.loop.time_scale <= 1000:
+        raise ConfigError("--time-scale", "loop.time_scale", "a value in [0.01, 1000]",
+                          cfg.loop.time_scale)
+    glog.setup(cfg.logging.level)
+    route = load_route(cfg, source)
+    from gateway.assemble import build_core
+
+    codec = Codec()
+    store = LatestValueStore(RxChecker(codec, cfg.logging.rate_limit_s))
+    core = build_core(cfg, codec, store, route)
+    recorder = None
+    if cfg.logging.trace:
+        from gateway.trace import TraceRecorder
+
+        recorder = TraceRecorder(cfg.logging.trace, max_bytes=cfg.logging.trace_max_bytes)
+    try:
+        bus = open_bus(cfg)
+    except (can.CanError, OSError, ValueError) as exc:
+        raise ConfigError(source, "bus", f"a bus that can be opened ({exc})") from exc
+    daemon = Daemon(cfg, core, bus, ScaledClock(cfg.loop.time_scale), recorder)
+    signal.signal(signal.SIGTERM, daemon.request_stop)
+    signal.signal(signal.SIGINT, daemon.request_stop)
+    return daemon.run(args.duration)

@@ -1,0 +1,183 @@
+"""`quadgw demo`: the closed-loop experiment in lockstep on the virtual bus.
+
+Runs a scenario (zebra-bump by default, the paper's Section 6.3 test) three times with
+the same plant and seed: passive (the gateway on the bus, correction zero), with the
+NMPC, and with the physical bound (the best correction sequence for this actuator, found
+offline, `gateway.bound`). Each run's frames are written as a candump .log trace and
+analysed by the same code as `quadgw analyze`; the KPI table, the reductions and the
+NMPC's share of the bound's reduction are printed, and the Fig. 27 plot is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from gateway import kpi
+from gateway.analyze import TraceResult, analyze_trace, decode_frames
+from gateway.codec import Codec
+from gateway.config import GatewayConfig, load_config
+from gateway.lockstep import LockstepResult, run_lockstep
+from gateway.trace import TraceRecorder
+
+
+@dataclass
+class DemoRun:
+    """One lockstep run and its analysis."""
+
+    label: str
+    run: LockstepResult
+    trace_path: Path
+    result: TraceResult
+
+
+def scenario_event(scenario: Any, cfg: GatewayConfig) -> kpi.RoadEvent:
+    """The road event in travelled distance of the front axle from the run's start."""
+    road = scenario.spec.road
+    a = cfg.controller.model.cg_to_front
+    s0 = scenario.start_station_m
+    if road.kind in ("bump", "step"):
+        length = road.length_m if road.kind == "bump" else 0.05
+        start = road.start_m - a - s0
+        return kpi.RoadEvent(start, start + length)
+    start = scenario.event_start_m - s0
+    return kpi.RoadEvent(start, scenario.event_end_m - s0)
+
+
+def vehicle_constants(cfg: GatewayConfig) -> kpi.VehicleConstants:
+    """KPI constants from the controller's nominal vehicle (one definition of eq 37)."""
+    m = cfg.controller.model
+    return kpi.VehicleConstants(
+        m_tot=m.mass_total, gear=m.gear_ratio, eff=m.efficiency, r_front=m.radius_front,
+        r_rear=m.radius_rear, j_wheel_front=m.wheel_inertia_front,
+        j_wheel_rear=m.wheel_inertia_rear, j_motor=m.motor_inertia, rho=m.air_density,
+        cda=m.cda, f0=m.roll_f0, f2=m.roll_f2, g=m.gravity, wheelbase=m.wheelbase)
+
+
+def run_and_analyze(label: str, cfg: GatewayConfig, scenario: Any, plant_params: Any,
+                    seed: int, out_dir: Path, controller: Any = None,
+                    codec: Codec | None = None, hook: Any = None) -> DemoRun:
+    """One lockstep run written to `out_dir/<label>.log` and analysed."""
+    path = out_dir / f"{label}.log"
+    rec = TraceRecorder(path)
+    try:
+        run = run_lockstep(cfg, scenario, plant_params, seed=seed, controller=controller,
+                           record=rec.record, hook=hook,
+                           progress=lambda t, end: _progress(f"{label}: {t:.1f}/{end:.1f} s"))
+    finally:
+        rec.stop()
+    trace = decode_frames(run.frames, path, codec)
+    result = analyze_trace(trace, event=scenario_event(scenario, cfg),
+                           vp=vehicle_constants(cfg))
+    return DemoRun(label, run, path, result)
+
+
+def _progress(text: str) -> None:
+    print(f"demo: {text}", file=sys.stderr, flush=True)
+
+
+def share_of_bound(passive: dict[str, float], nmpc: dict[str, float],
+                   bound: dict[str, float]) -> dict[str, float]:
+    """The NMPC's reduction as a percent of the bound's, per KPI."""
+    red_n, red_b = kpi.reduction_pct(passive, nmpc), kpi.reduction_pct(passive, bound)
+    return {k: (100.0 * red_n[k] / red_b[k] if red_b[k] and math.isfinite(red_b[k])
+                else math.nan) for k in red_n}
+
+
+def add_subparser(sub: Any) -> None:
+    """Register the `demo` subcommand."""
+    p = sub.add_parser(
+        "demo", help="closed-loop demo: passive vs NMPC vs the physical bound (lockstep)",
+        description="Run a scenario in lockstep on the virtual bus three times (passive, "
+                    "NMPC, bound), write the traces and the Fig. 27 plot to the output "
+                    "folder, and print the KPI table (paper eqs 45-48) with the percent "
+                    "reductions and the NMPC's share of the bound's reduction.")
+    p.add_argument("--scenario", default="zebra-bump", metavar="NAME",
+                   help="scenario name or YAML file (default: zebra-bump)")
+    p.add_argument("--config", metavar="FILE", help="gateway configuration (default: packaged)")
+    p.add_argument("--plant-params", metavar="FILE", help="plant parameter file")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the plant's sensors")
+    p.add_argument("--out", default="out/demo", metavar="DIR", help="output folder")
+    p.add_argument("--no-bound", action="store_true", help="skip the bound (faster)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from gateway import log as glog
+    from gateway.plot import plot_comparison
+    from sim.params import load_params
+    from sim.scenario import load_scenario
+
+    glog.setup("warning")
+    cfg = load_config(args.config)
+    params = load_params(args.plant_params)
+    scenario = load_scenario(args.scenario)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    codec = Codec()
+    passive_cfg = replace(cfg, controller=replace(cfg.controller, kind="passive"))
+    runs = [run_and_analyze("passive", passive_cfg, scenario, params, args.seed, out,
+                            codec=codec),
+            run_and_analyze("nmpc", cfg, scenario, params, args.seed, out, codec=codec)]
+    if not args.no_bound:
+        from gateway.bound import BoundController, optimise_bound
+
+        _progress("bound: optimising the whole correction sequence on the plant")
+        bound = optimise_bound(cfg, scenario, params, args.seed, progress=_progress)
+        ctrl = BoundController(bound)
+        runs.append(run_and_analyze("bound", cfg, scenario, params, args.seed, out,
+                                    controller=ctrl, codec=codec, hook=ctrl.hook))
+    plot = out / "demo.png"
+    plot_comparison([r.result for r in runs], plot, [r.label for r in runs])
+    k = {r.label: r.result.kpis for r in runs}
+    report: dict[str, Any] = {
+        "scenario": scenario.name,
+        "passive": k["passive"], "nmpc": k["nmpc"], "bound": k.get("bound"),
+        "reduction_pct": {"nmpc": kpi.reduction_pct(k["passive"], k["nmpc"]),
+                          "bound": (kpi.reduction_pct(k["passive"], k["bound"])
+                                    if "bound" in k else None)},
+        "of_bound_pct": (share_of_bound(k["passive"], k["nmpc"], k["bound"])
+                         if "bound" in k else None),
+        "realtime_factor": runs[1].run.realtime_factor,
+        "traces": [str(r.trace_path) for r in runs],
+        "plot": str(plot),
+    }
+    if args.json:
+        print(json.dumps(_clean(report), indent=None))
+    else:
+        print(_table(report))
+    return 0
+
+
+def _clean(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, float):
+        return round(obj, 6) if math.isfinite(obj) else None
+    return obj
+
+
+def _table(rep: dict[str, Any]) -> str:
+    cols = [c for c in ("passive", "nmpc", "bound") if rep.get(c) is not None]
+    lines = [f"scenario {rep['scenario']}: KPIs in the event window (paper eqs 45-48)",
+             f"{'KPI':<22}" + "".join(f"{c:>11}" for c in cols)
+             + f"{'NMPC red.':>11}" + (f"{'bound red.':>11}{'of bound':>10}"
+                                       if "bound" in cols else "")]
+    for key in kpi.KPI_KEYS:
+        row = f"{key + ' [' + kpi.KPI_UNITS[key] + ']':<22}"
+        row += "".join(f"{rep[c][key]:>11.4f}" for c in cols)
+        row += f"{rep['reduction_pct']['nmpc'][key]:>10.1f}%"
+        if "bound" in cols:
+            row += f"{rep['reduction_pct']['bound'][key]:>10.1f}%"
+            row += f"{rep['of_bound_pct'][key]:>9.1f}%"
+        lines.append(row)
+    lines.append(f"lockstep real-time factor (NMPC run): {rep['realtime_factor']:.1f}x")
+    lines.append("traces: " + ", ".join(rep["traces"]))
+    lines.append(f"plot: {rep['plot']}")
+    return "\n".join(lines)
