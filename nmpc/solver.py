@@ -8,11 +8,18 @@ over preallocated numpy arrays, so a call allocates no DM. Each `solve` shifts t
 previous solution onto the new grid, runs `iterations` Gauss-Newton steps (1 by
 default: the real-time iteration) and returns the first correction.
 
-QP plugin: the 8-variable dense box QP alone, through a function buffer, on this machine
-(2 cores, loaded; median / p99 over 2000 calls): daqp 0.006 / 0.011 ms, hpipm 0.017 /
-0.033 ms, osqp 0.017 / 0.035 ms (ADMM, 1e-7 accuracy), qpoases 0.027 / 0.076 ms (prints
-its banner on construction). The whole RTI step is in `nmpc.bench` figures below.
-daqp (dual active set, exact on a box QP, no output) is the default.
+QP plugin. Measured on this machine (2 cores, shared with other jobs, load ~2) with
+`nmpc.bench.bench_solver` over 200 closed-loop cases of the 30 km/h bump run, whole RTI
+step including Python (median / p99 / max, ms), and the QP alone (median, ms):
+
+    daqp     0.18 / 0.34 / 0.8    QP 0.006   exact (cost gap to ipopt 0.0 %)
+    osqp     0.23 / 0.38 / 0.8    QP 0.017   ADMM at 1e-7: gap 9 % on near-zero costs
+    qpoases  0.27 / 0.50 / 0.9    QP 0.027   exact; prints its banner on construction
+    hpipm    0.39 / 0.57 / 1.2    QP 0.017   stale through a buffer: ordinary call, slower
+
+daqp (dual active set, exact on a box QP, silent) is the default. ipopt on the same OCPs
+(`nmpc.reference`): median 9 ms, p99 17 ms. The problem is nearly linear-quadratic in
+the corrections, so one Gauss-Newton step lands on the optimum to ~1e-13 in cost.
 
 Failures never raise: a non-finite input or output, a QP failure, an exception or a solve
 over `budget_ms` give correction 0 with ok False and a status naming the reason, reset

@@ -69,13 +69,13 @@ def test_rti_iterates_converge_to_ipopt(ctrl: RtiController, ref: ReferenceSolve
     best = ref.solve(*case, 1.0)
     assert best.success
     j_ref = ctrl.cost(best.sequence, *case, 1.0)
-    for iters, tol in ((1, 2e-2), (3, 1e-6)):
+    for iters in (1, 3):  # nearly linear-quadratic: one Gauss-Newton step converges
         rti = variant(ctrl, iterations=iters)
         res = rti.solve(*case, 1.0)
         assert res.ok and res.iterations == iters
         assert res.cost == pytest.approx(ctrl.cost(res.sequence, *case, 1.0))
-        assert (res.cost - j_ref) / j_ref < tol
-    np.testing.assert_allclose(res.sequence, best.sequence, atol=2e-3)
+        assert (res.cost - j_ref) / j_ref < 1e-6
+        np.testing.assert_allclose(res.sequence, best.sequence, atol=1e-3)
 
 
 def test_bounds_never_violated(ctrl: RtiController) -> None:
