@@ -88,6 +88,7 @@ class PlantNode:
         self.vehicle = veh.Vehicle(params, EffectiveRoad(scenario.road, params.envelope),
                                    np.zeros(veh.N_STATES), cache_dir=cache_dir)
         self.send_errors = 0
+        self.recv_errors = 0
         self.frames_sent = 0
         self._tx_counter: dict[str, int] = {}
         self._payloads: dict[tuple[object, ...], bytes] = {}
@@ -154,8 +155,13 @@ class PlantNode:
 
     def _step(self) -> None:
         now = self.t
-        while (msg := self.bus.recv(0)) is not None:
-            self.inverter.on_frame(msg, now)
+        try:
+            while (msg := self.bus.recv(0)) is not None:
+                self.inverter.on_frame(msg, now)
+        except can.CanOperationError as exc:  # e.g. ENETDOWN: keep simulating
+            self.recv_errors += 1
+            self._rlog.warning("recv", "receive failed", error=str(exc),
+                               count=self.recv_errors)
         self.inverter.update(self.request, now)
         angles0 = self.vehicle.x[veh.ANGLE:veh.ANGLE + 4].copy()
         self.vehicle.step(self.inverter.delayed(self._sub_t))

@@ -7,7 +7,7 @@ duration_s: 3.0
 initial_speed_kmh: 0.0
 start_station_m: 10.0
 event_start_m: 10.0
-event_end_m: 25.0
+event_end_m: 14.0
 road:
   kind: flat
 route:

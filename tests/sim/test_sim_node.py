@@ -148,7 +148,8 @@ def test_a_valid_correction_from_the_bus_reaches_the_wheels(params: PlantParams)
 
 
 class FlakyBus(can.BusABC):
-    """A bus whose send fails with ENOBUFS every other frame."""
+    """A bus whose send fails with ENOBUFS every other frame and whose receive sometimes
+    fails with ENETDOWN."""
 
     def __init__(self) -> None:
         super().__init__(channel="flaky")
@@ -162,6 +163,8 @@ class FlakyBus(can.BusABC):
         self.sent.append(msg)
 
     def _recv_internal(self, timeout: float | None) -> tuple[None, bool]:
+        if self.calls % 3 == 0:
+            raise can.CanOperationError("Network is down", error_code=100)
         return None, False
 
 
@@ -169,7 +172,7 @@ def test_send_errors_are_counted_and_survived(params: PlantParams) -> None:
     bus = FlakyBus()
     node = PlantNode(params, load_scenario("step"), bus)
     node.step_to(0.5)
-    assert node.send_errors > 0
+    assert node.send_errors > 0 and node.recv_errors > 0
     assert node.frames_sent == len(bus.sent) == bus.calls - node.send_errors
     assert node.truth.time[-1] == pytest.approx(0.5)
 

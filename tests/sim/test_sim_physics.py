@@ -174,3 +174,16 @@ def test_compiled_and_interpreted_steps_agree(params: PlantParams) -> None:
         a.step(cmd)
         b.step(cmd)
     assert np.allclose(a.x, b.x, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["zebra-bump", "step", "step-asym", "iso8608-a",
+                                  "iso8608-b", "iso8608-c", "tip-in"])
+def test_named_scenarios_run_to_the_end_on_the_map(run: RunFn, name: str) -> None:
+    node = run(name)
+    tr, sc = node.truth, node.scenario
+    assert tr.time[-1] == pytest.approx(sc.duration_s)
+    assert np.all(np.isfinite(tr.accel)) and np.all(np.isfinite(tr.susp_travel))
+    # the vehicle ends well inside the surveyed route (the gateway previews ahead)
+    assert tr.station[-1] < sc.route.station[-1] - 20.0
+    assert sc.event_end_m <= tr.station[-1]  # the KPI window is driven through
+    assert np.max(np.abs(tr.susp_travel)) < 0.1
