@@ -98,7 +98,7 @@ class Grid:
     n_pending: int
     n_controls: int
     first_horizon_node: int
-    control_starts: FloatArray  # start times of the control steps, relative to t = D
+    control_starts: tuple[float, ...]  # start times of the control steps, from t = D
 
     @property
     def n_nodes(self) -> int:
@@ -122,7 +122,7 @@ def make_grid(settings: NmpcSettings, params: ModelParams) -> Grid:
         n_sub = max(1, math.ceil(h / settings.substep - 1e-9))
         sub_h += [h / n_sub] * n_sub
         sub_input += [k] * n_sub
-    starts = np.concatenate(([0.0], np.cumsum(settings.steps)[:-1]))
+    starts = tuple(float(t) for t in np.concatenate(([0.0], np.cumsum(settings.steps)[:-1])))
     return Grid(tuple(sub_h), tuple(sub_input), n_pend, len(settings.steps), first, starts)
 
 
@@ -185,6 +185,7 @@ class Ocp:
     """Symbolic OCP: decision U, packed parameters P, residual and prediction."""
 
     grid: Grid
+    params: ModelParams
     layout: ParamLayout
     u: ca.SX
     p: ca.SX
@@ -219,7 +220,8 @@ def build_ocp(settings: NmpcSettings, params: ModelParams) -> Ocp:
     du = u - ca.vertcat(p[layout.prev_correction], u[:-1])
     res.append(sq[2] * du)
     res.append(sq[3] * u)
-    return Ocp(grid, layout, u, p, ca.vertcat(*res), ca.horzcat(*states), ca.horzcat(*accel))
+    return Ocp(grid, params, layout, u, p, ca.vertcat(*res), ca.horzcat(*states),
+               ca.horzcat(*accel))
 
 
 def weight_vector(settings: NmpcSettings) -> FloatArray:

@@ -16,7 +16,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from nmpc.model import N_STATES, ModelParams
-from nmpc.ocp import NmpcSettings, Ocp, build_ocp, correction_bounds, weight_vector
+from nmpc.ocp import (
+    NmpcSettings,
+    Ocp,
+    build_ocp,
+    correction_bounds,
+    make_grid,
+    weight_vector,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -42,6 +49,9 @@ class ReferenceSolver:
         self.settings = settings or NmpcSettings()
         self.params = params or ModelParams()
         self.ocp = ocp or build_ocp(self.settings, self.params)
+        if self.ocp.params != self.params or self.ocp.grid != make_grid(self.settings,
+                                                                         self.params):
+            raise ValueError("the OCP was built for other model parameters or another grid")
         o = self.ocp
         nlp = {"x": o.u, "p": o.p, "f": 0.5 * ca.sumsqr(o.residual)}
         opts: dict[str, Any] = {"print_time": False, "error_on_fail": False,

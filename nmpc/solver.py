@@ -48,6 +48,7 @@ from nmpc.ocp import (
     Ocp,
     build_ocp,
     correction_bounds,
+    make_grid,
     shift_sequence,
     weight_vector,
 )
@@ -120,6 +121,9 @@ class RtiController:
         self.settings = settings or NmpcSettings()
         self.params = params or ModelParams()
         self.ocp = ocp or build_ocp(self.settings, self.params)
+        if self.ocp.params != self.params or self.ocp.grid != make_grid(self.settings,
+                                                                         self.params):
+            raise ValueError("the OCP was built for other model parameters or another grid")
         o, s = self.ocp, self.settings
         n = o.grid.n_controls
         jac = ca.jacobian(o.residual, o.u)
@@ -138,7 +142,7 @@ class RtiController:
         self._qp_step: Callable[[FloatArray, FloatArray, FloatArray, FloatArray],
                                 tuple[FloatArray, bool]] = self._solve_qp
         self._times = o.grid.node_times
-        self._starts = o.grid.control_starts
+        self._starts = np.array(o.grid.control_starts)
         self._weights = weight_vector(s)
         self._budget_ms = s.budget_ms
         self._u = np.zeros(n)

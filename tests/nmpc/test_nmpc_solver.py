@@ -209,3 +209,10 @@ def test_rti_step_is_fast(ctrl: RtiController) -> None:
         ctrl.solve(x0, pv, pending, torque, 0.0)
         times.append(time.perf_counter() - t)
     assert np.median(times) < 1.5e-3
+
+
+def test_shared_ocp_must_match(ctrl: RtiController) -> None:
+    with pytest.raises(ValueError):
+        variant(ctrl, steps=(0.01,) * 8)
+    with pytest.raises(ValueError):
+        RtiController(ctrl.settings, dataclasses.replace(ctrl.params, cda=0.5), ocp=ctrl.ocp)
