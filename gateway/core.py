@@ -116,6 +116,7 @@ class GatewayCore:
         self.last = CycleRecord()
         self.counters = Counters()
         self._fix_seq = (0, 0)
+        self.report_solver_time = True  # wall-clock figure; off where runs must repeat exactly
         self._rlog = RateLimitedLog(_LOG, cfg.logging.rate_limit_s)
 
     def cycle(self, now: float, extra: FaultBit = FaultBit.NONE) -> list[can.Message]:
@@ -164,7 +165,7 @@ class GatewayCore:
         rec = self.last
         return self.codec.encode("GW_Status", {
             "GatewayState": int(rec.state), "FaultBits": int(rec.faults) & 0xFFFF,
-            "SolverTime": min(round(rec.solve_ms, 2), 655.35),
+            "SolverTime": min(round(rec.solve_ms, 2), 655.35) if self.report_solver_time else 0,
             "SolverIterations": min(rec.iterations, 255)}, timestamp=now)
 
     def zero_frame(self, now: float) -> can.Message:

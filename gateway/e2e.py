@@ -23,8 +23,36 @@ SCORE_LIMIT = 5
 SCORE_MAX = 10
 
 
+def _table(poly: int) -> tuple[int, ...]:
+    out = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        out.append(crc)
+    return tuple(out)
+
+
+# Byte-wise table of the same CRC: crccheck's bit loop costs ~14 us a frame, this ~1.5 us,
+# which matters at six protected frames per 10 ms in lockstep. The tests check it against
+# crccheck (`crc8_reference`) and the published check value.
+_CRC_TABLE = _table(Crc8SaeJ1850._poly)
+_CRC_INIT = Crc8SaeJ1850._initvalue
+_CRC_XOR = Crc8SaeJ1850._xor_output
+
+
 def crc8(frame_id: int, payload: bytes | bytearray) -> int:
     """CRC-8 SAE J1850 over DataID (frame id, little endian) and payload bytes 1.. ."""
+    table = _CRC_TABLE
+    crc = table[_CRC_INIT ^ (frame_id & 0xFF)]
+    crc = table[crc ^ ((frame_id >> 8) & 0xFF)]
+    for byte in payload[1:]:
+        crc = table[crc ^ byte]
+    return crc ^ _CRC_XOR
+
+
+def crc8_reference(frame_id: int, payload: bytes | bytearray) -> int:
+    """The same CRC computed by `crccheck` (reference for the tests)."""
     data = bytes((frame_id & 0xFF, (frame_id >> 8) & 0xFF)) + bytes(payload[1:])
     return int(Crc8SaeJ1850.calc(data))
 

@@ -3,9 +3,9 @@
 Deterministic and faster than real time: simulated time advances in steps of the
 gateway's period; each step the plant integrates and sends its sensor frames (stamped
 with simulated time), the gateway reads them, runs one cycle and sends its frames, which
-the plant's inverter reads on its next step (one period of transport, as on the bus). A
-monitor on the same virtual channel sees every frame, in bus order, for the trace. Same
-seed, same trace, byte for byte.
+the plant's inverter reads on its next step (one period of transport, as on the bus). The
+gateway's bus also receives its own frames, so it sees every frame in bus order for the
+trace (its own are not fed back to its store). Same seed, same trace, byte for byte.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from gateway.assemble import build_core
 from gateway.codec import Codec, RxChecker
 from gateway.config import GatewayConfig
 from gateway.core import Controller, CycleRecord, GatewayCore
+from gateway.safety import FaultBit
 from gateway.store import LatestValueStore
 
 _CHANNELS = itertools.count()
@@ -51,11 +52,15 @@ def run_lockstep(cfg: GatewayConfig, scenario: Any, plant_params: Any, seed: int
                  controller: Controller | None = None, duration: float | None = None,
                  record: Callable[[can.Message], object] | None = None,
                  progress: Callable[[float, float], None] | None = None,
-                 hook: Callable[[float, GatewayCore, Any], None] | None = None) -> LockstepResult:
+                 hook: Callable[[float, GatewayCore, Any], FaultBit | None] | None = None,
+                 tamper: Callable[[float, can.Message], can.Message | None] | None = None,
+                 ) -> LockstepResult:
     """Run `scenario` with the plant and the gateway in lockstep; return the run's data.
 
     `record` receives every frame in bus order (a trace writer); `hook(t, core, plant)` is
-    called before each gateway cycle (fault injection in tests). The solver's wall-clock
+    called before each gateway cycle and may return extra fault bits for it; `tamper(t,
+    msg)` sees every frame on its way into the gateway and may change or drop it (fault
+    injection in tests). The solver's wall-clock
     budget is lifted (simulated time does not wait for it), so that a run depends on its
     inputs only; budget overruns are tested on purpose elsewhere.
     """
@@ -65,19 +70,28 @@ def run_lockstep(cfg: GatewayConfig, scenario: Any, plant_params: Any, seed: int
         cfg.controller, nmpc=replace(cfg.controller.nmpc, budget_ms=LOCKSTEP_BUDGET_MS)))
 
     channel = f"quadgw-lockstep-{next(_CHANNELS)}"
-    plant_bus, gw_bus, mon_bus = (
-        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-        for _ in range(3))
+    plant_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    gw_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True,
+                     receive_own_messages=True)
     try:
         codec = Codec()
         store = LatestValueStore(RxChecker(codec, cfg.logging.rate_limit_s))
         core = build_core(cfg, codec, store, scenario.route, controller)
+        core.report_solver_time = False  # the trace depends on the inputs only
         plant = PlantNode(plant_params, scenario, plant_bus, seed=seed)
         period = core.period
         end = scenario.duration_s if duration is None else duration
         n = round(end / period)
         frames: list[can.Message] = []
         records: list[CycleRecord] = []
+        own = {s.frame_id for s in codec.table.sent_by("GW")}
+
+        def _keep(msg: can.Message) -> None:
+            msg.channel = "lockstep"
+            frames.append(msg)
+            if record is not None:
+                record(msg)
+
         gw_wall = 0.0
         t_start = time.perf_counter()
         for k in range(1, n + 1):
@@ -85,21 +99,21 @@ def run_lockstep(cfg: GatewayConfig, scenario: Any, plant_params: Any, seed: int
             plant.step_to(t)
             w0 = time.perf_counter()
             while (msg := gw_bus.recv(0)) is not None:
+                _keep(msg)
+                if msg.arbitration_id in own:
+                    continue
+                if tamper is not None and (msg := tamper(t, msg)) is None:
+                    continue
                 store.put(msg, t)
-            if hook is not None:
-                hook(t, core, plant)
-            for out in core.cycle(t):
+            extra = hook(t, core, plant) if hook is not None else None
+            for out in core.cycle(t, extra or FaultBit.NONE):
                 gw_bus.send(out)
             gw_wall += time.perf_counter() - w0
             records.append(core.last)
-            while (msg := mon_bus.recv(0)) is not None:
-                frames.append(msg)
-                if record is not None:
-                    record(msg)
             if progress is not None and k % 100 == 0:
                 progress(t, end)
         wall = time.perf_counter() - t_start
         return LockstepResult(frames, records, plant.truth, core, n * period, wall, gw_wall)
     finally:
-        for bus in (plant_bus, gw_bus, mon_bus):
+        for bus in (plant_bus, gw_bus):
             bus.shutdown()

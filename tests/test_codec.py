@@ -140,3 +140,15 @@ def test_encode_rejects_bad_input(codec: Codec) -> None:
         codec.encode("NoSuchMessage", {})
     with pytest.raises(CodecError):
         codec.encode("GW_TorqueCorrection", {"TorqueCorrection": 99.0, "CorrectionActive": 1})
+
+
+def test_table_crc_matches_crccheck() -> None:
+    import random
+
+    from gateway.e2e import crc8_reference
+
+    rnd = random.Random(7)
+    for _ in range(500):
+        fid = rnd.randrange(0x800)
+        payload = bytes(rnd.randrange(256) for _ in range(rnd.randrange(1, 9)))
+        assert crc8(fid, payload) == crc8_reference(fid, payload)
