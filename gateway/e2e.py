@@ -36,9 +36,9 @@ def _table(poly: int) -> tuple[int, ...]:
 # Byte-wise table of the same CRC: crccheck's bit loop costs ~14 us a frame, this ~1.5 us,
 # which matters at six protected frames per 10 ms in lockstep. The tests check it against
 # crccheck (`crc8_reference`) and the published check value.
-_CRC_TABLE = _table(Crc8SaeJ1850._poly)
-_CRC_INIT = Crc8SaeJ1850._initvalue
-_CRC_XOR = Crc8SaeJ1850._xor_output
+_CRC_TABLE = _table(int(Crc8SaeJ1850._poly))
+_CRC_INIT = int(Crc8SaeJ1850._initvalue)
+_CRC_XOR = int(Crc8SaeJ1850._xor_output)
 
 
 def crc8(frame_id: int, payload: bytes | bytearray) -> int:
