@@ -44,7 +44,13 @@ QP_SOLVERS = ("daqp", "qpoases", "osqp", "hpipm")
 
 @dataclass(frozen=True)
 class NmpcSettings:
-    """Controller settings (weights in SI: q per (m/s^2)^2 s, r per (N m)^2)."""
+    """Controller settings.
+
+    Weights in SI: q_acc per (m/s^2)^2 s (stage integral), q_terminal per (m/s^2)^2,
+    r_du and r_u per (N m)^2 per step. delay_s None takes the vehicle's pure delay
+    (ModelParams.pure_delay); it must be a multiple of loop_dt. The default steps sum to
+    0.24 s (the paper's "200 ms" horizon of 4 x 10 ms + 4 x 50 ms).
+    """
 
     steps: tuple[float, ...] = (0.01,) * 4 + (0.05,) * 4
     substep: float = field(default=0.01, metadata=rng(1e-4, 0.1))
