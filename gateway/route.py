@@ -19,6 +19,7 @@ Latitude and longitude are exchanged in minutes, the unit of the VBOX CAN frames
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -231,12 +232,16 @@ def _ecef(lat: FloatArray, lon: FloatArray) -> tuple[FloatArray, FloatArray, Flo
     return n * cl * np.cos(lon), n * cl * np.sin(lon), n * (1.0 - WGS84_E2) * sl
 
 
-def _basis(lat0: float, lon0: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+@functools.lru_cache(maxsize=64)
+def _frame(base_lat_deg: float, base_lon_deg: float) -> tuple[
+        tuple[float, float, float], tuple[float, float, float], tuple[float, float, float],
+        tuple[float, float, float]]:
+    """ECEF origin and east, north, up unit vectors of the base point's tangent plane."""
+    lat0, lon0 = math.radians(base_lat_deg), math.radians(base_lon_deg)
     sl, cl, so, co = math.sin(lat0), math.cos(lat0), math.sin(lon0), math.cos(lon0)
-    east = np.array([-so, co, 0.0])
-    north = np.array([-sl * co, -sl * so, cl])
-    up = np.array([cl * co, cl * so, sl])
-    return east, north, up
+    n = WGS84_A / math.sqrt(1.0 - WGS84_E2 * sl * sl)
+    origin = (n * cl * co, n * cl * so, n * (1.0 - WGS84_E2) * sl)
+    return origin, (-so, co, 0.0), (-sl * co, -sl * so, cl), (cl * co, cl * so, sl)
 
 
 def latlon_min_to_enu(lat_min: ArrayLike, lon_min: ArrayLike, base_lat_deg: float,
@@ -244,10 +249,8 @@ def latlon_min_to_enu(lat_min: ArrayLike, lon_min: ArrayLike, base_lat_deg: floa
     """East/north on the base point's tangent plane of points given in minutes."""
     lat = np.radians(np.asarray(lat_min, dtype=np.float64) / 60.0)
     lon = np.radians(np.asarray(lon_min, dtype=np.float64) / 60.0)
-    lat0, lon0 = math.radians(base_lat_deg), math.radians(base_lon_deg)
     x, y, z = _ecef(lat, lon)
-    x0, y0, z0 = _ecef(np.array(lat0), np.array(lon0))
-    e, n, _ = _basis(lat0, lon0)
+    (x0, y0, z0), e, n, _ = _frame(float(base_lat_deg), float(base_lon_deg))
     dx, dy, dz = x - x0, y - y0, z - z0
     return dx * e[0] + dy * e[1] + dz * e[2], dx * n[0] + dy * n[1] + dz * n[2]
 
@@ -257,9 +260,7 @@ def enu_to_latlon_min(east: ArrayLike, north: ArrayLike, base_lat_deg: float,
     """Latitude/longitude in minutes of the ellipsoid point projecting to (east, north)."""
     ea = np.asarray(east, dtype=np.float64)
     no = np.asarray(north, dtype=np.float64)
-    lat0, lon0 = math.radians(base_lat_deg), math.radians(base_lon_deg)
-    x0, y0, z0 = (float(v) for v in _ecef(np.array(lat0), np.array(lon0)))
-    e, n, u = _basis(lat0, lon0)
+    (x0, y0, z0), e, n, u = _frame(float(base_lat_deg), float(base_lon_deg))
     px = x0 + ea * e[0] + no * n[0]
     py = y0 + ea * e[1] + no * n[1]
     pz = z0 + ea * e[2] + no * n[2]

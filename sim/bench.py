@@ -4,7 +4,8 @@ Two figures: `real_time_factor`, the whole `PlantNode` (rx drain, driver, invert
 integration, sensors, frame encoding and sending on a python-can virtual bus that nobody
 reads), and `dynamics_real_time_factor`, the vehicle model alone (road sampling plus the
 compiled RK4 step). Both use wall-clock time (`time.perf_counter`); `cpu_real_time_factor`
-uses process CPU time, the fairer figure on a shared machine.
+uses process CPU time and `median_real_time_factor` the median step, the fairer figures
+on a shared machine.
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ def bench_plant(scenario: str = "zebra-bump", duration: float | None = None,
         "real_time_factor": sim_s / wall,
         "cpu_real_time_factor": sim_s / cpu if cpu > 0 else float("inf"),
         "step_us_median": float(np.median(steps) * 1e6),
+        "median_real_time_factor": dt / float(np.median(steps)),
         "step_us_p99": float(np.percentile(steps, 99) * 1e6),
         "dynamics_real_time_factor": sim_s / dyn,
         "dynamics_step_us": dyn / n * 1e6,

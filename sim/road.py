@@ -290,6 +290,23 @@ class EffectiveRoad:
         f = pos - i
         np.maximum(f, 0.0, out=f)
         np.minimum(f, 1.0, out=f)
+        self._gather(i, f, out)
+
+    def sample_path_into(self, start: FloatArray, speed: FloatArray, tau: FloatArray,
+                         out: FloatArray) -> None:
+        """As `sample_into` for the straight paths start + speed * tau (one per corner):
+        the range check is done on the path ends only (cheaper than per sample)."""
+        p0 = (start - self.x0) * (1.0 / self.dx)
+        dp = speed * (1.0 / self.dx)
+        span = dp * float(tau[-1])
+        if p0.min() < 0.0 or (p0 + span).max() > self._last or span.min() < 0.0:
+            self.sample_into(start[:, None] + speed[:, None] * tau[None, :], out)
+            return
+        pos = p0[:, None] + dp[:, None] * tau[None, :]
+        i = pos.astype(np.int64)
+        self._gather(i, pos - i, out)
+
+    def _gather(self, i: NDArray[np.int64], f: FloatArray, out: FloatArray) -> None:
         j = i + self._offset
         v0 = self._table.take(j)
         v = v0 + f * (self._table.take(j + 1) - v0)

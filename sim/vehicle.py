@@ -409,8 +409,8 @@ class Vehicle:
     def step(self, command: FloatArray) -> None:
         """Advance one step; `command[k]` is the delayed motor command over substep k."""
         x = self._x
-        pos = self.wheel_stations()[:, None] + x[VXU:VXU + 4, None] * self._tau[None, :]
-        self.road.sample_into(pos, self._road_view)
+        self.road.sample_path_into(self.wheel_stations_of(x), x[VXU:VXU + 4], self._tau,
+                                   self._road_view)
         self._cmd[:] = command
         self._eval()
         if self._buf.ret() != 0:
