@@ -361,7 +361,7 @@ class Vehicle:
         self.dt = params.integration.step_s
         self._fn = compiled(build_step(params), cache_dir=cache_dir,
                             enable=params.integration.compile)
-        self._tau = np.arange(2 * n + 1) * (0.5 * self.dt / n)
+        self._tau: FloatArray = np.arange(2 * n + 1, dtype=np.float64) * (0.5 * self.dt / n)
         self._x = np.array(state, dtype=np.float64)
         self._cmd = np.zeros(n)
         self._road = np.zeros(8 * (2 * n + 1))
