@@ -16,9 +16,11 @@ from gateway.schema import ConfigError
 # Modules contributing subcommands, in the order `--help` lists them.
 _SUBCOMMAND_MODULES = (
     "gateway.daemon",
+    "sim.cli",
     "gateway.demo",
     "gateway.analyze",
     "gateway.logcmd",
+    "gateway.bench",
     "gateway.check_config",
 )
 

@@ -75,6 +75,12 @@ class RateKeeper:
         self.next_t += self.period
         return deadline
 
+    def shift(self, delta: float, limit: float) -> float:
+        """Move the next deadlines by `delta` (clamped to +-`limit`); return the shift."""
+        step = max(-limit, min(limit, delta))
+        self.next_t += step
+        return step
+
     @property
     def lagging(self) -> bool:
         """True when the last cycle started more than one period late."""

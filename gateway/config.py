@@ -33,6 +33,8 @@ class LoopConfig:
 
     time_scale: float = field(default=1.0, metadata=rng(0.01, 1000.0))
     max_lag_periods: float = field(default=5.0, metadata=rng(1.0, 1000.0))
+    phase_align: bool = True
+    phase_margin_ms: float = field(default=0.5, metadata=rng(0.0, 9.0))
 
 
 @dataclass(frozen=True)

@@ -2,8 +2,12 @@
 
 Reception runs in python-can's Notifier thread into the latest-value store; the control
 loop runs on monotonic deadlines (scaled by `loop.time_scale`), calls `GatewayCore.cycle`
-and sends its frames right after the solve. Send errors (ENOBUFS, ENETDOWN) are counted
-and reported as the TX fault; the loop keeps going. SIGTERM / SIGINT: a final zero
+and sends its frames right after the solve. With `loop.phase_align` the deadlines are
+placed `phase_margin_ms` after the wheel-speed frames' arrival and follow that phase
+slowly (at most 1 % of a period per cycle), so the inputs are fresh when the cycle starts
+and the sensor node's clock may drift against ours without a cycle slip. Send errors
+(ENOBUFS, ENETDOWN) are counted and reported as the TX fault; the loop keeps going.
+SIGTERM / SIGINT: a final zero
 correction frame, traces flushed, bus closed, exit 0. Under systemd it notifies READY and
 pings the watchdog every half interval.
 """
@@ -20,7 +24,7 @@ from typing import Any
 import can
 
 from gateway import log as glog
-from gateway.clock import RateKeeper, ScaledClock
+from gateway.clock import RateKeeper, RateStats, ScaledClock
 from gateway.codec import Codec, RxChecker
 from gateway.config import GatewayConfig, load_config
 from gateway.core import GatewayCore
@@ -58,8 +62,12 @@ class Daemon:
         self.cfg, self.core, self.bus, self.clock = cfg, core, bus, clock
         self.recorder = recorder
         self.stop_event = threading.Event()
+        self.probe: Any = None  # called (deadline, done) after every cycle (benchmarks)
         self.tx_errors = 0
         self._tx_failed = False
+        self._aligned = False
+        self.rate_now = 0.0
+        self.rate_stats = RateStats()
         self._rlog = glog.RateLimitedLog(_LOG, cfg.logging.rate_limit_s)
 
     def request_stop(self, *_: object) -> None:
@@ -79,6 +87,22 @@ class Daemon:
             self.recorder.record(_stamped(msg))
         return True
 
+    def _follow_phase(self, rate: RateKeeper, deadline: float) -> None:
+        """Steer the deadlines towards `phase_margin_ms` after the wheel-speed frame."""
+        sample = self.core.store.get("WheelSpeeds")
+        if sample is None:
+            return
+        period = self.core.period
+        target = self.cfg.loop.phase_margin_ms / 1000.0
+        # phase of the frame's arrival within the period, relative to the next deadline
+        offset = (rate.next_t - sample.rx_time) % period
+        error = (offset - target + period / 2) % period - period / 2
+        if self._aligned:
+            rate.shift(-error * 0.1, 0.01 * period)
+        else:
+            rate.shift(-error, period)
+            self._aligned = True
+
     def run(self, duration: float | None = None) -> int:
         """Run until stopped (or `duration` scaled seconds); return the exit code."""
         store = self.core.store
@@ -95,13 +119,18 @@ class Daemon:
                           controller=self.cfg.controller.kind))
         try:
             while not self.stop_event.is_set():
-                rate.wait()
+                deadline = rate.wait()
+                self.rate_now = self.clock.now()
                 extra = FaultBit.OVERRUN if rate.lagging else FaultBit.NONE
                 if self._tx_failed:
                     extra |= FaultBit.TX
                     self._tx_failed = False
                 for msg in self.core.cycle(self.clock.now(), extra):
                     self.send(msg)
+                if self.cfg.loop.phase_align:
+                    self._follow_phase(rate, deadline)
+                if self.probe is not None:
+                    self.probe(deadline, self.clock.now())
                 if watchdog_every and time.monotonic() - last_ping >= watchdog_every:
                     notify.watchdog()
                     last_ping = time.monotonic()

@@ -9,6 +9,8 @@ bus:
 loop:
   time_scale: 1.0         # stretch every period, timeout and rate limit by this factor (1 = real time)
   max_lag_periods: 5.0    # a cycle this many periods late counts as lagging (fault)
+  phase_align: true       # place the deadlines just after the wheel-speed frames arrive
+  phase_margin_ms: 0.5    # ... this long after them (scaled ms)
 
 safety:
   corr_max_nm: 15.0       # absolute limit of the torque correction at the motor, N m

@@ -1,0 +1,197 @@
+"""`quadgw bench solver|sim|latency [--json]`: the speed figures, measured on this host.
+
+- solver: the RTI step against a full ipopt solve of the same OCPs, on the states,
+  previews and torque histories of a closed-loop zebra-bump run (nmpc.bench).
+- sim: real-time factors of the plant alone and of the lockstep closed loop (passive and
+  NMPC), each timed in the same run, and their ratio.
+- latency: the daemon in real time on the virtual bus against the real-time plant in a
+  thread: time from the last input frame a cycle used to its torque frame on the bus,
+  and the loop's deadline lateness.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from gateway.config import GatewayConfig, load_config
+
+INPUTS = ("WheelSpeeds", "SuspensionTravel", "VCU_TorqueRequest", "INV_Feedback")
+
+
+def _stats(ms: list[float]) -> dict[str, float]:
+    a = np.asarray(ms, dtype=float)
+    if a.size == 0:
+        return {"median_ms": float("nan"), "p99_ms": float("nan"), "max_ms": float("nan")}
+    return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)),
+            "max_ms": float(a.max())}
+
+
+class _Recorder:
+    """Wraps the NMPC controller and keeps every solver input of the run."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner, self.node_times = inner, inner.node_times
+        self.cases: list[tuple[Any, ...]] = []
+
+    def step(self, est: Any, preview: Any, torque_request: float, prev: float) -> Any:
+        x0 = self.inner.state_from(est, torque_request)
+        self.cases.append((x0, preview.copy(), self.inner.pending(torque_request),
+                           torque_request))
+        return self.inner.step(est, preview, torque_request, prev)
+
+    def commanded(self, total: float) -> None:
+        self.inner.commanded(total)
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+
+def bench_solver(cfg: GatewayConfig, scenario: str = "zebra-bump",
+                 max_cases: int = 400) -> dict[str, Any]:
+    """RTI vs ipopt on the solver inputs of a closed-loop run (nmpc.bench.bench_solver)."""
+    from gateway.assemble import make_controller
+    from gateway.lockstep import run_lockstep
+    from nmpc.bench import bench_solver as core_bench
+    from sim.params import load_params
+    from sim.scenario import load_scenario
+
+    sc = load_scenario(scenario)
+    ctrl = make_controller(cfg, 0.01)
+    rec = _Recorder(ctrl)
+    run_lockstep(cfg, sc, load_params(), controller=rec)
+    cases = _around_event(rec.cases, max_cases)
+    solver = getattr(ctrl, "solver", None)
+    out = core_bench(cases, controller=solver)
+    out["cases"] = len(cases)
+    return out
+
+
+def _around_event(cases: list[tuple[Any, ...]], n: int) -> list[tuple[Any, ...]]:
+    """The `n` consecutive cases with the most road in the preview (the bump crossing)."""
+    if len(cases) <= n:
+        return cases
+    energy = np.array([float(np.abs(c[1][:, 4:]).sum()) for c in cases])
+    start = int(np.argmax(np.convolve(energy, np.ones(n), mode="valid")))
+    return cases[start:start + n]
+
+
+def bench_sim(cfg: GatewayConfig, scenario: str = "zebra-bump") -> dict[str, Any]:
+    """Real-time factors: plant alone, lockstep passive, lockstep NMPC (same run)."""
+    from gateway.lockstep import run_lockstep
+    from sim.bench import bench_plant
+    from sim.params import load_params
+    from sim.scenario import load_scenario
+
+    plant = bench_plant(scenario)
+    sc, params = load_scenario(scenario), load_params()
+    out: dict[str, Any] = {"scenario": scenario, "plant": plant}
+    for kind in ("passive", "nmpc"):
+        c = replace(cfg, controller=replace(cfg.controller, kind=kind))
+        run_lockstep(c, sc, params, duration=0.5)  # warm-up: build and load the solver
+        run = run_lockstep(c, sc, params)
+        out[f"lockstep_{kind}"] = {
+            "realtime_factor": run.realtime_factor, "sim_s": run.sim_s, "wall_s": run.wall_s,
+            "gateway_ms_per_cycle": 1e3 * run.gateway_wall_s / max(len(run.records), 1)}
+    out["realtime_factor"] = out["lockstep_nmpc"]["realtime_factor"]
+    out["target_realtime_factor"] = 20.0
+    rtf_plant = plant.get("realtime_factor")
+    if isinstance(rtf_plant, int | float) and rtf_plant > 0:
+        out["ratio_lockstep_to_plant"] = out["realtime_factor"] / rtf_plant
+    return out
+
+
+def bench_latency(cfg: GatewayConfig, duration: float = 10.0,
+                  scenario: str = "zebra-bump") -> dict[str, Any]:
+    """The daemon against the real-time plant (thread) on one virtual bus, time scale 1."""
+    import can
+
+    from gateway.assemble import build_core
+    from gateway.clock import ScaledClock
+    from gateway.codec import Codec, RxChecker
+    from gateway.daemon import Daemon
+    from gateway.store import LatestValueStore
+    from sim.params import load_params
+    from sim.realtime import run_realtime
+    from sim.scenario import load_scenario
+
+    sc, params = load_scenario(scenario), load_params()
+    channel = f"quadgw-bench-latency-{time.monotonic_ns()}"
+    cfg = replace(cfg, bus=replace(cfg.bus, interface="virtual", channel=channel),
+                  loop=replace(cfg.loop, time_scale=1.0))
+    codec = Codec()
+    store = LatestValueStore(RxChecker(codec))
+    core = build_core(cfg, codec, store, sc.route)
+    stop = threading.Event()
+    plant_bus = can.Bus(interface="virtual", channel=channel)
+    plant = threading.Thread(target=run_realtime, args=(params, sc, plant_bus),
+                             kwargs={"stop": stop, "loop": True}, daemon=True)
+    clock = ScaledClock(1.0)
+    daemon = Daemon(cfg, core, can.Bus(interface="virtual", channel=channel), clock)
+    latency: list[float] = []
+    lateness: list[float] = []
+
+    def probe(deadline: float, done: float) -> None:
+        rx = [s.rx_time for n in INPUTS if (s := store.get(n)) is not None]
+        if len(rx) == len(INPUTS) and done > 1.0:
+            latency.append(1e3 * (done - max(rx)))
+            lateness.append(1e3 * max(daemon.rate_now - deadline, 0.0))
+
+    daemon.probe = probe
+    plant.start()
+    try:
+        daemon.run(duration)
+    finally:
+        stop.set()
+        plant.join(timeout=5)
+        plant_bus.shutdown()
+    stats = daemon.rate_stats
+    return {"latency": _stats(latency), "lateness": _stats(lateness),
+            "cycles": stats.cycles, "overruns": stats.overruns, "skipped": stats.skipped,
+            "solver_failures": core.counters.solver_failures,
+            "active_cycles": core.counters.active_cycles, "duration_s": duration,
+            "target_p99_latency_ms": 2.0}
+
+
+def add_subparser(sub: Any) -> None:
+    """Register the `bench` subcommand."""
+    p = sub.add_parser(
+        "bench", help="speed figures: solver, sim, latency",
+        description="Measure on this host: `solver` (RTI step vs full ipopt on the states "
+                    "of a closed-loop zebra-bump run), `sim` (real-time factor of the "
+                    "lockstep run and of the plant alone), `latency` (last input frame "
+                    "to torque frame, and loop lateness, in real time on the virtual bus).")
+    p.add_argument("what", choices=("solver", "sim", "latency"))
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--config", metavar="FILE", help="gateway configuration")
+    p.add_argument("--duration", type=float, default=10.0,
+                   help="latency: seconds of real-time operation (default 10)")
+    p.add_argument("--max-cases", type=int, default=400,
+                   help="solver: closed-loop cases to time (default 400)")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from gateway import log as glog
+
+    glog.setup("warning")
+    cfg = load_config(args.config)
+    if args.what == "solver":
+        out = bench_solver(cfg, max_cases=args.max_cases)
+    elif args.what == "sim":
+        out = bench_sim(cfg)
+    else:
+        out = bench_latency(cfg, duration=args.duration)
+    if args.json:
+        print(json.dumps(out, default=float))
+    else:
+        json.dump(out, sys.stdout, indent=2, default=float)
+        print()
+    return 0
