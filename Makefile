@@ -34,7 +34,28 @@ vcan-deps: $(STAMP)
 vcan-test: vcan-deps
 	VENV=$(VENV) bash tests/vcan/run_in_vm.sh
 
-test: lint unit vcan-test
+# The safety path (receive checks, state machine, torque limiter): branch coverage held at
+# 100 %, and mutation testing in a scratch copy under out/ (mutmut 2 rewrites the files it
+# mutates in place, so it never runs on the working tree). See tests/safety/MUTATION.md.
+SAFETY_SRC := gateway/e2e.py,gateway/codec.py,gateway/messages.py,gateway/safety.py,gateway/store.py
+SAFETY_TESTS := tests/safety tests/test_codec.py tests/gateway/test_safety.py
+MUT_DIR := out/mutation
+
+.PHONY: coverage mutation
+
+coverage: $(STAMP)
+	$(PY) -m coverage run --branch -m pytest $(SAFETY_TESTS) -q
+	$(PY) -m coverage report --fail-under=100 --show-missing --include=$(SAFETY_SRC)
+
+mutation: $(STAMP)
+	rm -rf $(MUT_DIR) && mkdir -p $(MUT_DIR)
+	tar --exclude=__pycache__ -cf - pyproject.toml dbc gateway nmpc sim tests | tar -xf - -C $(MUT_DIR)
+	cd $(MUT_DIR) && { $(CURDIR)/$(VENV)/bin/mutmut run --paths-to-mutate $(SAFETY_SRC) \
+	  --tests-dir tests/safety --simple-output --no-progress \
+	  --runner '$(CURDIR)/$(PY) -m pytest -x -q -p no:cacheprovider --hypothesis-profile=quadgw-mutation $(SAFETY_TESTS)'; \
+	  rc=$$?; $(CURDIR)/$(VENV)/bin/mutmut results; test $$((rc & 1)) -eq 0; }
+
+test: lint unit coverage vcan-test
 
 bench: $(STAMP)
 	$(VENV)/bin/quadgw bench solver --json
