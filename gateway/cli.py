@@ -22,6 +22,7 @@ _SUBCOMMAND_MODULES = (
     "gateway.logcmd",
     "gateway.bench",
     "gateway.check_config",
+    "gateway.tune",
 )
 
 
