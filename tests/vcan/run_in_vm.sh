@@ -206,7 +206,8 @@ if [[ -z $kernel ]]; then
     done < <(printf '%s\n' /boot/vmlinuz-* | sort -rV)
 fi
 [[ -n $kernel ]] || no_vm "no kernel with the vcan module under /boot (apt-get install linux-image-amd64)"
-[[ -r $kernel ]] || no_vm "kernel $kernel is not readable (run as root)"
+[[ -f $kernel ]] || no_vm "kernel $kernel does not exist"
+[[ -r $kernel ]] || no_vm "kernel $kernel is not readable: run as root"
 
 # The guest imports the project from the venv: make sure it is installed there.
 pythonpath=""
@@ -273,8 +274,13 @@ log "guest output goes to ${vm_log#"$root"/} and here"
 t_boot=$(date +%s.%N)
 launcher=()
 command -v setsid >/dev/null && launcher=(setsid)
+# If this script dies, even by SIGKILL, `timeout` gets SIGTERM and takes the VM down.
+if setpriv --help 2>/dev/null | grep -q -- --pdeathsig; then
+    launcher+=(setpriv --pdeathsig TERM)
+fi
 # Its own session (no terminal), no stdin, `timeout` for the whole VM run.
-"${launcher[@]}" timeout --kill-after=30 "$timeout_s" vng "${vng_args[@]}" </dev/null >"$vm_log" 2>&1 &
+: >"$vm_log" # exists before `tail -f` opens it
+"${launcher[@]}" timeout --kill-after=30 "$timeout_s" vng "${vng_args[@]}" </dev/null >>"$vm_log" 2>&1 &
 vm_pid=$!
 trap 'log "interrupted: stopping the VM"; kill -TERM -- "-$vm_pid" 2>/dev/null || kill -TERM "$vm_pid" 2>/dev/null; exit 130' INT TERM
 tail -n +1 -f --pid="$vm_pid" "$vm_log" &
