@@ -23,6 +23,7 @@ _SUBCOMMAND_MODULES = (
     "gateway.bench",
     "gateway.check_config",
     "gateway.tune",
+    "gateway.sweep",
 )
 
 
