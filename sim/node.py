@@ -36,9 +36,8 @@ _LOG = logging.getLogger("quadgw.plant")
 _PAYLOAD_CACHE = 4096
 
 FloatArray = NDArray[np.float64]
-TRUTH_FIELDS = ("time", "station", "speed", "accel", "pitch", "heave", "torque_applied",
-                "torque_command", "torque_request", "correction_applied", "comfort_enable",
-                *(f"travel_{c}" for c in veh.CORNERS), *(f"omega_{c}" for c in veh.CORNERS))
+_LOG_FIELDS = ("time", "accel", "torque_command", "torque_request", "correction_applied",
+               "comfort_enable")  # per-step record: these, then the full state vector
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,6 +57,7 @@ class Truth:
     comfort_enable: FloatArray
     susp_travel: FloatArray
     wheel_speed: FloatArray
+    state: FloatArray  # the full state vector per step (layout: sim/vehicle.py)
 
 
 class PlantNode:
@@ -115,7 +115,7 @@ class PlantNode:
         self.k = 0
         self._started = False
         self._gps_cache: tuple[int, GpsSample] | None = None
-        self._rows = np.empty((1024, len(TRUTH_FIELDS)))
+        self._rows = np.empty((1024, len(_LOG_FIELDS) + veh.N_STATES))
         self._n_rows = 0
         self._truth: Truth | None = None
 
@@ -182,10 +182,9 @@ class PlantNode:
             self._rows = np.concatenate((self._rows, np.empty_like(self._rows)))
         row = self._rows[self._n_rows]
         inv = self.inverter
-        row[:11] = (self.t, x[veh.XB], x[veh.VXB], self.vehicle.accel[0], x[veh.PITCH],
-                    x[veh.ZB], x[veh.TM], inv.command, self.request, inv.applied, self.comfort)
-        row[11:15] = self.vehicle.suspension_travel()
-        row[15:19] = x[veh.OMEGA:veh.OMEGA + 4]
+        row[:6] = (self.t, self.vehicle.accel[0], inv.command, self.request, inv.applied,
+                   self.comfort)
+        row[6:] = x
         self._n_rows += 1
         self._truth = None
 
@@ -233,12 +232,16 @@ class PlantNode:
     def truth(self) -> Truth:
         """All true states so far (arrays, one row per step)."""
         if self._truth is None:
-            data = self._rows[:self._n_rows].copy()
-            cols = {name: data[:, i] for i, name in enumerate(TRUTH_FIELDS)}
-            travel = np.column_stack([cols.pop(f"travel_{c}") for c in veh.CORNERS])
-            omega = np.column_stack([cols.pop(f"omega_{c}") for c in veh.CORNERS])
-            self._truth = Truth(**cols, susp_travel=travel.reshape(-1, 4),
-                                wheel_speed=omega.reshape(-1, 4))
+            data = self._rows[:self._n_rows]
+            log = {name: data[:, i].copy() for i, name in enumerate(_LOG_FIELDS)}
+            x = data[:, len(_LOG_FIELDS):]
+            lx = self.vehicle.consts.lx
+            travel = x[:, veh.ZU:veh.ZU + 4] - (x[:, [veh.ZB]] + x[:, [veh.PITCH]] * lx)
+            self._truth = Truth(
+                **log, station=x[:, veh.XB].copy(), speed=x[:, veh.VXB].copy(),
+                pitch=x[:, veh.PITCH].copy(), heave=x[:, veh.ZB].copy(),
+                torque_applied=x[:, veh.TM].copy(), susp_travel=travel,
+                wheel_speed=x[:, veh.OMEGA:veh.OMEGA + 4].copy(), state=x.copy())
         return self._truth
 
     # ---- signal sources -------------------------------------------------------------

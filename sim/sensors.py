@@ -130,7 +130,8 @@ class Gps:
         self.route = route
         self.rng = rng
         self.phi = math.exp(-period_s / params.position_correlation_s)
-        self.err = params.position_noise_m * rng.standard_normal(2)
+        e0 = params.position_noise_m * rng.standard_normal(2)
+        self.err = (float(e0[0]), float(e0[1]))
         self._hist: deque[tuple[float, float, float]] = deque(
             maxlen=max(int(history_s / period_s * 10), 16))
 
@@ -156,14 +157,15 @@ class Gps:
         p = self.p
         epoch = now - p.latency_s
         station, speed = self._truth_at(epoch)
+        noise = self.rng.standard_normal(4).tolist()
         drive = math.sqrt(1.0 - self.phi**2) * p.position_noise_m
-        self.err = self.phi * self.err + drive * self.rng.standard_normal(2)
+        self.err = (self.phi * self.err[0] + drive * noise[0],
+                    self.phi * self.err[1] + drive * noise[1])
         east, north = self.route.position(station)
         lat, lon = self.route.to_latlon_min(float(east) + self.err[0],
                                             float(north) + self.err[1])
-        heading = (self.route.heading_deg(station)
-                   + p.heading_noise_deg * float(self.rng.standard_normal())) % 360.0
-        speed_kn = max(speed + p.speed_noise_m_s * float(self.rng.standard_normal()), 0.0)
+        heading = (self.route.heading_deg(station) + p.heading_noise_deg * noise[2]) % 360.0
+        speed_kn = max(speed + p.speed_noise_m_s * noise[3], 0.0)
         tow = (p.start_time_of_week_s + epoch) % (7 * SECONDS_PER_DAY)
         utc = (tow - p.leap_seconds) % SECONDS_PER_DAY
         return GpsSample(float(lat), float(lon), speed_kn / KNOT_M_S, heading, tow, utc,
