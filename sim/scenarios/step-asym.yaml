@@ -16,6 +16,9 @@ road:
   height_m: 0.02
   sides: left
 route:
+  # straight route, base point fixed (a test track near Guildford, Surrey)
+  base_lat_deg: 51.2431
+  base_lon_deg: -0.5895
   heading_deg: 72.0
   origin_east_m: -30.0
   origin_north_m: 12.0
