@@ -123,9 +123,11 @@ def limit_correction(requested: float, active: bool, torque_request: float, now:
         step = (cfg.rate_up_nm_per_s if growing else cfg.rate_down_nm_per_s) * dt
         out = min(max(requested, last - step), last + step)
         if window:
+            # The window limits the change; it never moves the correction past the last
+            # value (after a zeroed or forced frame the window holds values further apart).
             values = [u for _, u in window]
-            out = min(max(out, max(values) - cfg.window_max_delta_nm),
-                      min(values) + cfg.window_max_delta_nm)
+            out = min(max(out, min(max(values) - cfg.window_max_delta_nm, last)),
+                      max(min(values) + cfg.window_max_delta_nm, last))
         lo, hi = correction_bounds(torque_request, cfg)
         out = min(max(out, lo), hi) if lo <= hi else 0.0
     return out, LimiterState((*window, (now, out)))
