@@ -27,7 +27,7 @@ def make_controller(cfg: GatewayConfig, period: float) -> Controller:
                        corr_max=min(c.nmpc.corr_max, cfg.safety.corr_max_nm))
     model = replace(c.model, torque_min=max(c.model.torque_min, cfg.safety.torque_min_nm),
                     torque_max=min(c.model.torque_max, cfg.safety.torque_max_nm))
-    return NmpcController(settings, model)
+    return NmpcController(settings, model, c.speed_ref_tau_s)
 
 
 def build_core(cfg: GatewayConfig, codec: Codec, store: LatestValueStore, route: RouteMap,

@@ -90,6 +90,7 @@ class ControllerConfig:
     """The controller: the NMPC (settings and prediction-model parameters) or passive."""
 
     kind: str = field(default="nmpc", metadata={"choices": ("nmpc", "passive")})
+    speed_ref_tau_s: float = field(default=2.0, metadata=rng(0.01, 1000.0))
     nmpc: NmpcSettings = field(default_factory=NmpcSettings)
     model: ModelParams = field(default_factory=ModelParams)
     envelope: EnvelopeParams = field(default_factory=lambda: EnvelopeParams(

@@ -3,8 +3,10 @@
 `NmpcController` adapts the RTI solver (nmpc.solver) to the gateway: it builds the full
 prediction-model state from the estimate (the measured speed, suspension travels and
 motor torque; the unmeasured bushing and tyre states at their quasi-static values, eq 39
-style state order in nmpc.model) and keeps the history of the total torque commanded
-over the pure delay, which the solver propagates before its horizon starts.
+style state order in nmpc.model), keeps the history of the total torque commanded over
+the pure delay, which the solver propagates before its horizon starts, and integrates
+the driver's reference speed (eq 37 from the request), pulled towards the measured speed
+with time constant `speed_ref_tau_s`, so the solver knows how much speed a bump took.
 """
 
 from __future__ import annotations
@@ -15,7 +17,13 @@ import numpy as np
 
 from gateway.core import ControlOutput
 from gateway.estimator import Estimate
-from nmpc.model import IX_TM, ModelParams, steady_state, with_suspension_travel
+from nmpc.model import (
+    IX_TM,
+    ModelParams,
+    reference_accel,
+    steady_state,
+    with_suspension_travel,
+)
 from nmpc.ocp import NmpcSettings
 from nmpc.solver import RtiController
 
@@ -23,8 +31,11 @@ from nmpc.solver import RtiController
 class NmpcController:
     """The road-preview NMPC (paper Sections 3 and 6.2) behind the gateway interface."""
 
-    def __init__(self, settings: NmpcSettings, params: ModelParams) -> None:
+    def __init__(self, settings: NmpcSettings, params: ModelParams,
+                 speed_ref_tau_s: float = 2.0) -> None:
         self.settings, self.params = settings, params
+        self.tau = speed_ref_tau_s
+        self.v_ref: float | None = None
         self.solver = RtiController(settings, params)
         self.node_times = np.asarray(self.solver.preview_times(), dtype=float)
         self._pending: deque[float] = deque(maxlen=self.solver.n_pending)
@@ -49,17 +60,28 @@ class NmpcController:
         """One RTI step; a failure comes back as ok=False with zero correction."""
         x0 = self.state_from(est, torque_request)
         res = self.solver.solve(x0, preview, self.pending(torque_request), torque_request,
-                                prev_correction)
+                                prev_correction, self.speed_offset(est.speed, torque_request))
         return ControlOutput(res.correction if res.ok else 0.0, res.ok, res.status,
                              res.solve_time_ms, res.iterations)
+
+    def speed_offset(self, speed: float, torque_request: float) -> float:
+        """Advance the reference speed by one period; return reference minus measured."""
+        dt = self.settings.loop_dt
+        if self.v_ref is None:
+            self.v_ref = speed
+        else:
+            a_ref = reference_accel(torque_request, self.v_ref, self.params)
+            self.v_ref += a_ref * dt + (speed - self.v_ref) * min(dt / self.tau, 1.0)
+        return self.v_ref - speed
 
     def commanded(self, total_torque: float) -> None:
         """Record this cycle's total torque command (request + applied correction)."""
         self._pending.append(total_torque)
 
     def reset(self) -> None:
-        """Drop the warm start (the torque history is kept: it is what the car got)."""
+        """Drop the warm start and the reference speed (the torque history is kept)."""
         self.solver.reset()
+        self.v_ref = None
 
 
 class ZeroController:

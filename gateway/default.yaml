@@ -33,6 +33,32 @@ route:
   gps_latency_s: 0.02     # age of a GPS fix when its frame arrives
   gps_gain: 0.2           # complementary-filter gain of a fix against wheel odometry
 
+controller:
+  kind: nmpc              # nmpc, or passive (the gateway on the bus, correction zero)
+  speed_ref_tau_s: 2.0    # the reference speed (eq 37 integrated) follows the measured one this slowly
+  nmpc:                   # the NMPC (nmpc/ocp.py: NmpcSettings); weights tuned on zebra-bump
+    steps: [0.01, 0.01, 0.01, 0.01, 0.05, 0.05, 0.05, 0.05]  # horizon after the delay, s
+    substep: 0.01         # RK4 substep, s
+    iterations: 1         # Gauss-Newton iterations per cycle (real-time iteration)
+    qp_solver: daqp       # daqp, qpoases, osqp or hpipm
+    q_acc: 1.0            # acceleration error (eqs 34-37)
+    q_terminal: 0.01      # terminal acceleration error
+    r_du: 0.001           # change of correction
+    r_u: 1.0e-06          # correction
+    q_speed: 100.0        # speed lost against the reference speed
+    corr_max: 15.0        # never above safety.corr_max_nm
+    delay_s: 0.13         # delay compensated: inverter 100 ms + frame transport + drivetrain take-up
+    budget_ms: 5.0        # a slower solve is a failure: zero correction, warm start reset
+    compile: true         # generate and compile C (cached); interpreted without a compiler
+    cache_dir: null       # cache of compiled functions (default: the user cache folder)
+  model: {}               # prediction-model parameters (nmpc/model.py: ModelParams), nominal vehicle
+  envelope:               # tandem elliptical cams (eqs 1-4) used for the preview
+    half_length_m: 0.29
+    half_height_m: 0.14
+    shape: 1.9
+    cam_spacing_m: 0.08
+    grid_m: 0.005
+
 estimator:
   accel_cutoff_hz: 8.0    # low-pass cut-off of the front-left wheel acceleration
   process_noise: 30.0     # Kalman filter jerk noise density, (m/s^3)^2/Hz

@@ -19,7 +19,11 @@ a - a_ref (eqs 35-37; a_ref from the driver's request at the current speed, cons
 the horizon, eq 36) at every horizon node but the last weighted by sqrt(q_acc*h) with h
 the following substep (rectangle quadrature of the stage cost), the last one by
 sqrt(q_terminal); sqrt(r_du) times the change of correction, the first one measured from
-the previous applied correction; sqrt(r_u) times each correction. Decision variables: one
+the previous applied correction; sqrt(r_u) times each correction; and, as a second output
+of z in eq 34, the speed error v - v_ref at every horizon node weighted by sqrt(q_speed*h),
+where v_ref(t) = v0 + speed_offset + a_ref*t continues the driver's reference speed (eq 37
+integrated by the gateway; `speed_offset` is how far the vehicle has fallen behind it), so
+that the speed lost on a bump is given back. Decision variables: one
 piecewise-constant correction per control step, bounded by +-corr_max and by the motor
 limits on request plus correction (eq 38).
 """
@@ -60,6 +64,7 @@ class NmpcSettings:
     q_terminal: float = field(default=0.01, metadata=rng(0.0, 1e9))
     r_du: float = field(default=1e-5, metadata=rng(0.0, 1e9))
     r_u: float = field(default=1e-7, metadata=rng(0.0, 1e9))
+    q_speed: float = field(default=0.0, metadata=rng(0.0, 1e9))
     corr_max: float = field(default=15.0, metadata=rng(0.0, 100.0))
     delay_s: float | None = field(default=None, metadata=rng(0.0, 1.0))
     loop_dt: float = field(default=0.01, metadata=rng(1e-3, 0.1))
@@ -136,7 +141,8 @@ def make_grid(settings: NmpcSettings, params: ModelParams) -> Grid:
 class ParamLayout:
     """Slices of the packed parameter vector.
 
-    p = [x0, preview (row-major), pending, T_req, u_prev, q_acc, q_terminal, r_du, r_u]:
+    p = [x0, preview (row-major), pending, T_req, u_prev, q_acc, q_terminal, r_du, r_u,
+    q_speed, speed_offset]:
     the weights are parameters, so that one compiled function serves every tuning.
     """
 
@@ -166,11 +172,15 @@ class ParamLayout:
 
     @property
     def weights(self) -> slice:
-        return slice(self.torque_request + 2, self.torque_request + 6)
+        return slice(self.torque_request + 2, self.torque_request + 7)
+
+    @property
+    def speed_offset(self) -> int:
+        return self.torque_request + 7
 
     @property
     def size(self) -> int:
-        return self.torque_request + 6
+        return self.torque_request + 8
 
 
 def _rk4(x: Any, cmd: Any, road0: Any, road1: Any, h: float, p: ModelParams) -> Any:
@@ -218,10 +228,15 @@ def build_ocp(settings: NmpcSettings, params: ModelParams) -> Ocp:
         x = _rk4(x, inputs[grid.sub_input[j]], road[:, j], road[:, j + 1], h, params)
         states.append(x)
     accel = [body_accel(s, params) for s in states]
-    sq = ca.sqrt(p[layout.weights])  # q_acc, q_terminal, r_du, r_u
+    sq = ca.sqrt(p[layout.weights])  # q_acc, q_terminal, r_du, r_u, q_speed
+    v_ref0 = states[0][0] + p[layout.speed_offset]
+    times = grid.node_times
     res = []
     for j in range(grid.first_horizon_node, grid.n_nodes - 1):
         res.append(sq[0] * math.sqrt(grid.sub_h[j]) * (accel[j] - a_ref))
+    for j in range(grid.first_horizon_node + 1, grid.n_nodes):
+        res.append(sq[4] * math.sqrt(grid.sub_h[j - 1])
+                   * (states[j][0] - v_ref0 - a_ref * float(times[j])))
     res.append(sq[1] * (accel[-1] - a_ref))
     du = u - ca.vertcat(p[layout.prev_correction], u[:-1])
     res.append(sq[2] * du)
@@ -232,7 +247,8 @@ def build_ocp(settings: NmpcSettings, params: ModelParams) -> Ocp:
 
 def weight_vector(settings: NmpcSettings) -> FloatArray:
     """The weights in the order of ParamLayout.weights."""
-    return np.array([settings.q_acc, settings.q_terminal, settings.r_du, settings.r_u])
+    return np.array([settings.q_acc, settings.q_terminal, settings.r_du, settings.r_u,
+                     settings.q_speed])
 
 
 def correction_bounds(torque_request: float, settings: NmpcSettings, params: ModelParams,

@@ -61,7 +61,7 @@ class ReferenceSolver:
 
     def solve(self, x0: ArrayLike, preview: ArrayLike, pending: ArrayLike,
               torque_request: float, prev_correction: float = 0.0,
-              guess: ArrayLike | None = None) -> ReferenceResult:
+              guess: ArrayLike | None = None, speed_offset: float = 0.0) -> ReferenceResult:
         """Solve one OCP from `guess` (zero correction by default)."""
         lay = self.ocp.layout
         p = np.zeros(lay.size)
@@ -71,6 +71,7 @@ class ReferenceSolver:
         p[lay.torque_request] = torque_request
         p[lay.prev_correction] = prev_correction
         p[lay.weights] = weight_vector(self.settings)
+        p[lay.speed_offset] = speed_offset
         n = self.ocp.grid.n_controls
         lo, hi = correction_bounds(torque_request, self.settings, self.params)
         u0 = np.zeros(n) if guess is None else np.asarray(guess, dtype=np.float64)

@@ -183,7 +183,8 @@ class RtiController:
 
     # Evaluation helpers ----------------------------------------------------------------
     def _pack(self, out: FloatArray, x0: ArrayLike, preview: ArrayLike, pending: ArrayLike,
-              torque_request: float, prev_correction: float) -> None:
+              torque_request: float, prev_correction: float,
+              speed_offset: float = 0.0) -> None:
         lay = self.ocp.layout
         x = np.asarray(x0, dtype=np.float64)
         road = np.asarray(preview, dtype=np.float64)
@@ -198,6 +199,7 @@ class RtiController:
         out[lay.torque_request] = torque_request
         out[lay.prev_correction] = prev_correction
         out[lay.weights] = self._weights
+        out[lay.speed_offset] = speed_offset
         if not np.isfinite(out).all():
             raise _Failure("nan_input")
 
@@ -245,13 +247,15 @@ class RtiController:
 
     # The real-time iteration -----------------------------------------------------------
     def solve(self, x0: ArrayLike, preview: ArrayLike, pending: ArrayLike,
-              torque_request: float, prev_correction: float = 0.0) -> SolveResult:
+              torque_request: float, prev_correction: float = 0.0,
+              speed_offset: float = 0.0) -> SolveResult:
         """One controller step; never raises (see the module docstring)."""
         t0 = time.perf_counter()
         done = 0
         try:
             gn = self._gn
-            self._pack(gn.args[1], x0, preview, pending, torque_request, prev_correction)
+            self._pack(gn.args[1], x0, preview, pending, torque_request, prev_correction,
+                       speed_offset)
             lo, hi = self.bounds(float(torque_request))
             u = np.clip(shift_sequence(self._u, self._starts, self.settings.loop_dt), lo, hi)
             for _ in range(self.settings.iterations):

@@ -44,7 +44,7 @@ def test_layout_is_contiguous() -> None:
     assert lay.x0 == slice(0, 22) and lay.preview == slice(22, 302)
     assert lay.pending == slice(302, 312)
     assert (lay.torque_request, lay.prev_correction) == (312, 313)
-    assert lay.weights == slice(314, 318) and lay.size == 318
+    assert lay.weights == slice(314, 319) and lay.speed_offset == 319 and lay.size == 320
 
 
 def test_shift_on_the_variable_grid() -> None:
