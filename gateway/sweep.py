@@ -273,7 +273,7 @@ def plot(rows: Sequence[SweepRow], path: Path, nominals: dict[str, float] | None
         raise ValueError("nothing to plot")
     ncol = min(len(params), 4)
     nrow = math.ceil(len(params) / ncol)
-    fig = Figure(figsize=(3.6 * ncol, 3.0 * nrow + 0.6), layout="constrained")
+    fig = Figure(figsize=(max(3.6 * ncol, 7.0), 3.0 * nrow + 0.8), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(nrow, ncol, squeeze=False)
     paper = {"rms_acc_error", "vdv", "rms_jerk", "max_acc_error"}
@@ -295,7 +295,8 @@ def plot(rows: Sequence[SweepRow], path: Path, nominals: dict[str, float] | None
     for ax in list(axes.flat)[len(params):]:
         ax.set_visible(False)
     handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=8)
+    fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 2 * ncol + 2),
+               fontsize=8)
     fig.savefig(path, dpi=dpi)
 
 
