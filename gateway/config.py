@@ -91,7 +91,7 @@ class ControllerConfig:
 
     kind: str = field(default="nmpc", metadata={"choices": ("nmpc", "passive")})
     speed_ref_tau_s: float = field(default=2.0, metadata=rng(0.01, 1000.0))
-    nmpc: NmpcSettings = field(default_factory=NmpcSettings)
+    nmpc: NmpcSettings = field(default_factory=lambda: NmpcSettings(delay_s=0.13))
     model: ModelParams = field(default_factory=ModelParams)
     envelope: EnvelopeParams = field(default_factory=lambda: EnvelopeParams(
         half_length_m=0.29, half_height_m=0.14, shape=1.9, cam_spacing_m=0.08, grid_m=0.005))

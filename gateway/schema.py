@@ -45,8 +45,14 @@ def read_yaml(path: str | Path) -> Any:
         raise ConfigError(str(path), "", f"valid YAML{line}") from exc
 
 
-def load_dataclass(cls: type[T], data: object, source: str, prefix: str = "") -> T:
-    """Build `cls` (a dataclass) from `data`; missing keys take the field defaults."""
+def load_dataclass(cls: type[T], data: object, source: str, prefix: str = "",
+                   base: object = None) -> T:
+    """Build `cls` (a dataclass) from `data`; missing keys take their defaults.
+
+    The defaults are those of `base` (an instance) when given, else the fields' own; a
+    nested dataclass section starts from its field's default instance, so a partial
+    section changes only the keys it names.
+    """
     if data is None:
         data = {}
     if not isinstance(data, Mapping):
@@ -61,14 +67,32 @@ def load_dataclass(cls: type[T], data: object, source: str, prefix: str = "") ->
     kwargs: dict[str, Any] = {}
     for name, fld in fields.items():
         key = _join(prefix, name)
+        default = _default(fld, base)
         if name in data:
-            kwargs[name] = _convert(hints[name], data[name], source, key, fld.metadata)
-        elif fld.default is dataclasses.MISSING and fld.default_factory is dataclasses.MISSING:
+            tp = hints[name]
+            if dataclasses.is_dataclass(tp) and dataclasses.is_dataclass(default):
+                kwargs[name] = load_dataclass(typing.cast(type[Any], tp), data[name], source,
+                                              key, default)
+            else:
+                kwargs[name] = _convert(tp, data[name], source, key, fld.metadata)
+        elif default is not dataclasses.MISSING:
+            kwargs[name] = default
+        else:
             raise ConfigError(source, key, "a value (required key is missing)")
     try:
         return cls(**kwargs)
     except (ValueError, TypeError) as exc:  # cross-field checks in __post_init__
         raise ConfigError(source, prefix, f"consistent values ({exc})") from exc
+
+
+def _default(fld: dataclasses.Field[Any], base: object) -> Any:
+    if base is not None:
+        return getattr(base, fld.name)
+    if fld.default is not dataclasses.MISSING:
+        return fld.default
+    if fld.default_factory is not dataclasses.MISSING:
+        return fld.default_factory()
+    return dataclasses.MISSING
 
 
 def _join(prefix: str, name: str) -> str:
