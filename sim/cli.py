@@ -45,6 +45,9 @@ def add_subparser(subparsers: Any) -> None:
                         "with --loop: until stopped)")
     p.add_argument("--loop", action="store_true",
                    help="restart the scenario at its end (alive counters continue)")
+    p.add_argument("--write-route", metavar="CSV",
+                   help="write the scenario's surveyed route map (the gateway's route.map) "
+                        "to CSV and exit")
     p.add_argument("--log-level", default="info",
                    choices=("debug", "info", "warning", "error"), help="log level")
     p.set_defaults(func=run)
@@ -67,6 +70,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--duration", "", "a positive number of seconds", args.duration)
     params = load_params(args.plant_params)
     scenario = load_scenario(args.scenario)
+    if args.write_route:
+        scenario.route.save(args.write_route)
+        print(f"route map of {scenario.name}: {args.write_route}")
+        return 0
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:

@@ -42,7 +42,7 @@ def _passive(cfg: GatewayConfig) -> GatewayConfig:
     return replace(cfg, controller=replace(cfg.controller, kind="passive"))
 
 
-@pytest.mark.parametrize("name", ["zebra-bump", "step", "iso8608-b"])
+@pytest.mark.parametrize("name", ["zebra-bump", "step", "iso8608-c"])
 def test_nmpc_beats_passive(name: str) -> None:
     passive, prun = _kpis(_passive(CFG), name)
     nmpc, run = _kpis(CFG, name)
