@@ -40,7 +40,7 @@ R = TypeVar("R")
 Progress = Callable[[int, int, float], None]
 """progress(done, total, elapsed_s) after each finished unit."""
 
-WEIGHT_NAMES = ("q_acc", "q_terminal", "r_du", "r_u")
+WEIGHT_NAMES = ("q_acc", "q_terminal", "r_du", "r_u", "q_speed")  # nmpc.ocp.weight_vector order
 _LOCAL = threading.local()
 
 
@@ -75,7 +75,8 @@ def with_weights(cfg: GatewayConfig, weights: dict[str, float]) -> GatewayConfig
 def _set_weights(nmpc: NmpcSettings, w: Mapping[str, float]) -> NmpcSettings:
     return replace(nmpc, q_acc=w.get("q_acc", nmpc.q_acc),
                    q_terminal=w.get("q_terminal", nmpc.q_terminal),
-                   r_du=w.get("r_du", nmpc.r_du), r_u=w.get("r_u", nmpc.r_u))
+                   r_du=w.get("r_du", nmpc.r_du), r_u=w.get("r_u", nmpc.r_u),
+                   q_speed=w.get("q_speed", nmpc.q_speed))
 
 
 def weights_of(cfg: GatewayConfig) -> dict[str, float]:
@@ -93,9 +94,10 @@ def _lifted(cfg: GatewayConfig) -> GatewayConfig:
 
 
 def _structure_key(cfg: GatewayConfig) -> tuple[Any, ...]:
-    nmpc = _set_weights(cfg.controller.nmpc, {"q_acc": 1.0, "q_terminal": 0.0, "r_du": 0.0,
-                                              "r_u": 0.0})
-    return (nmpc, cfg.controller.model, cfg.safety)
+    """Everything the built controller depends on, except the weights."""
+    unit = dict.fromkeys(WEIGHT_NAMES, 0.0) | {"q_acc": 1.0}
+    c = cfg.controller
+    return (replace(c, nmpc=_set_weights(c.nmpc, unit)), cfg.safety)
 
 
 def _period() -> float:
@@ -121,10 +123,11 @@ def nmpc_for(cfg: GatewayConfig) -> NmpcController:
 def retune(ctrl: NmpcController, weights: dict[str, float]) -> None:
     """Write new cost weights into a built NMPC and return it to its constructed state.
 
-    Touches solver internals (there is no public setter yet): the weight vector that
-    `_pack` writes into the parameter vector, the warm start, the failure counters and
-    the delay history; then repeats the constructor's warm-up solve. `tests/test_tune.py`
-    checks that a retuned controller reproduces a freshly built one exactly.
+    Touches internals (there is no public setter yet): the weight vector that the solver
+    packs into the parameter vector, and the delay history; then the constructor's
+    warm-up solve (which clears the warm start and the failure counters) and the public
+    `reset` (reference speed). `tests/test_tune.py` checks that a retuned controller
+    reproduces a freshly built one exactly.
     """
     from nmpc.ocp import weight_vector
 
@@ -133,6 +136,7 @@ def retune(ctrl: NmpcController, weights: dict[str, float]) -> None:
     ctrl.settings = solver.settings = settings
     solver._weights[:] = weight_vector(settings)
     solver._warm_up()
+    ctrl.reset()
     ctrl._pending.clear()
 
 

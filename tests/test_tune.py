@@ -38,6 +38,16 @@ def test_parse_grid_rejects_bad_syntax(text: str) -> None:
         tune.parse_grid(text)
 
 
+def test_weight_names_follow_the_solver_parameter_layout() -> None:
+    from nmpc.ocp import weight_vector
+
+    nmpc = load_config(None).controller.nmpc
+    distinct = study.with_weights(load_config(None), {
+        k: float(i + 2) for i, k in enumerate(study.WEIGHT_NAMES)}).controller.nmpc
+    assert list(weight_vector(distinct)) == [float(i + 2) for i in range(len(study.WEIGHT_NAMES))]
+    assert list(weight_vector(nmpc)) == [getattr(nmpc, k) for k in study.WEIGHT_NAMES]
+
+
 def test_invalid_settings_are_rejected_before_any_run() -> None:
     setup = tune.TuneSetup(load_config(None), None)
     with pytest.raises(ConfigError):  # q_acc + q_terminal must not both be zero
@@ -120,8 +130,8 @@ def test_cli_rejects_bad_input_with_exit_code_2(tmp_path: Path,
 def test_retuned_controller_reproduces_a_fresh_one() -> None:
     """Reusing one compiled NMPC across grid points changes nothing (study.retune)."""
     cfg, plant, scen = load_config(None), load_params(None), study.scenario("step")
-    a = study.with_weights(cfg, {"q_acc": 10.0, "r_du": 1e-4})
-    b = study.with_weights(cfg, {"q_acc": 1.0, "r_du": 1e-6})
+    a = study.with_weights(cfg, {"q_acc": 10.0, "r_du": 1e-4, "q_speed": 0.0})
+    b = study.with_weights(cfg, {"q_acc": 1.0, "r_du": 1e-5, "q_speed": 300.0})
     study.closed_loop(a, scen, plant, 0)
     reused = study.closed_loop(b, scen, plant, 0)
     fresh: dict[str, RunOutcome] = {}
