@@ -112,16 +112,21 @@ def limit_correction(requested: float, active: bool, torque_request: float, now:
                      ) -> tuple[float, LimiterState]:
     """Saturate and rate-limit the solver's correction; return it and the new limiter state.
 
-    Order: per-frame rate limit (growing / shrinking magnitude), window limit, then the
-    absolute and motor-torque bounds, which win over the rate limits (less torque is safe).
+    Order: per-frame rate limit (growing / shrinking magnitude, across zero growing from
+    zero), window limit, then the absolute and motor-torque bounds, which win over the rate
+    limits (less torque is safe).
     """
     window = tuple((t, u) for t, u in prev.history if now - t < cfg.window_s - 1e-9)
     out = 0.0
     if active and math.isfinite(requested) and math.isfinite(torque_request):
         last = prev.last
-        growing = abs(requested) > abs(last) and requested * last >= 0.0
-        step = (cfg.rate_up_nm_per_s if growing else cfg.rate_down_nm_per_s) * dt
-        out = min(max(requested, last - step), last + step)
+        up, down = cfg.rate_up_nm_per_s * dt, cfg.rate_down_nm_per_s * dt
+        # As openpilot's torque rate limits: the magnitude grows by at most `up` and shrinks
+        # by at most `down`; a step across zero may shrink to zero and grow from there, on
+        # the other side, by at most `up`.
+        lo_r = last - up if last <= 0.0 else max(last - down, -up)
+        hi_r = last + up if last >= 0.0 else min(last + down, up)
+        out = min(max(requested, lo_r), hi_r)
         if window:
             # The window limits the change; it never moves the correction past the last
             # value (after a zeroed or forced frame the window holds values further apart).
