@@ -41,6 +41,7 @@ Progress = Callable[[int, int, float], None]
 """progress(done, total, elapsed_s) after each finished unit."""
 
 WEIGHT_NAMES = ("q_acc", "q_terminal", "r_du", "r_u", "q_speed")  # nmpc.ocp.weight_vector order
+TORQUE_STEADY_NM = 0.5  # a larger change of the driver's request in the KPI window is flagged
 _LOCAL = threading.local()
 
 
@@ -162,7 +163,8 @@ def closed_loop(cfg: GatewayConfig, scen: Any, plant: Any, seed: int) -> RunOutc
     Same parts as `gateway.demo.run_and_analyze`, without a trace file on disk and
     without progress lines (a study runs thousands of these).
     """
-    from gateway.analyze import analyze_trace, decode_frames
+    from gateway import kpi
+    from gateway.analyze import SIG_TORQUE_REQ, analyze_trace, decode_frames
     from gateway.demo import scenario_event, vehicle_constants
     from gateway.lockstep import run_lockstep
 
@@ -171,10 +173,17 @@ def closed_loop(cfg: GatewayConfig, scen: Any, plant: Any, seed: int) -> RunOutc
     run = run_lockstep(cfg, scen, plant, seed=seed, controller=ctrl)
     trace = decode_frames(run.frames, f"{scen.name}.log", codec())
     res = analyze_trace(trace, event=scenario_event(scen, cfg), vp=vehicle_constants(cfg))
-    speed = float(np.interp(res.window[0], res.distance, res.speed)) * 3.6 if len(
-        res.distance) else math.nan
+    warnings = list(res.warnings)
+    speed = math.nan
+    if len(res.distance):
+        speed = float(np.interp(res.window[0], res.distance, res.speed)) * 3.6
+        req = res.column(SIG_TORQUE_REQ)[kpi.window_slice(res.distance, res.window)]
+        if req.size and float(req.max() - req.min()) > TORQUE_STEADY_NM:
+            warnings.append(f"the driver's torque request changes inside the KPI window "
+                            f"({req.min():.1f} to {req.max():.1f} N m): not the scenario's "
+                            "test any more (e.g. the target speed is reached too late)")
     failures = sum(ctrl.solver.failures.values()) if ctrl is not None else 0
-    return RunOutcome(dict(res.kpis), failures, speed, tuple(res.warnings),
+    return RunOutcome(dict(res.kpis), failures, speed, tuple(warnings),
                       time.perf_counter() - t0)
 
 

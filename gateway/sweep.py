@@ -55,10 +55,10 @@ PARAMS: dict[str, SweepParam] = {p.name: p for p in (
     SweepParam("drivetrain_inertia", "drivetrain.motor_inertia_kgm2", "kg m^2",
                "motor rotor inertia (x gear^2 at the wheels)"),
     SweepParam("halfshaft_stiffness", "drivetrain.halfshaft_stiffness_nm_rad", "N m/rad",
-               "half-shaft stiffness k_hs", (0.67, 1.0, 1.33, 1.67)),
+               "half-shaft stiffness k_hs", (2 / 3, 1.0, 4 / 3, 5 / 3)),
     SweepParam("backlash", "drivetrain.backlash_total_deg", "deg", "drivetrain backlash 2 alpha",
                (0.5, 1.0, 2.0, 3.0, 5.0)),
-    SweepParam(SPEED, SPEED, "km/h", "scenario speed", (0.67, 1.0, 1.33, 1.67)),
+    SweepParam(SPEED, SPEED, "km/h", "scenario speed", (0.5, 2 / 3, 1.0, 4 / 3)),
 )}
 
 
@@ -351,8 +351,9 @@ def _run(args: argparse.Namespace) -> int:
     write_csv(rows, out / "sweep.csv")
     plot(rows, out / "sweep.png", nominals)
     for r in rows:
-        for w in r.passive.warnings + r.nmpc.warnings:
-            _err(f"sweep: warning: {r.param}={r.value:g}: {w}")
+        for label, run in (("passive", r.passive), ("NMPC", r.nmpc)):
+            for w in run.warnings:
+                _err(f"sweep: warning: {r.param}={r.value:g}, {label}: {w}")
     print(table(rows))
     print(f"table: {out / 'sweep.csv'}\nplot: {out / 'sweep.png'}")
     return 0
