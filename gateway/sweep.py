@@ -53,7 +53,7 @@ PARAMS: dict[str, SweepParam] = {p.name: p for p in (
                (0.0, 0.5, 1.0, 1.5, 2.0)),
     SweepParam("mass", "mass.total_kg", "kg", "total mass", (0.85, 1.0, 1.15, 1.3)),
     SweepParam("drivetrain_inertia", "drivetrain.motor_inertia_kgm2", "kg m^2",
-               "motor rotor inertia (x gear^2 at the wheels)"),
+               "motor rotor inertia J_m"),
     SweepParam("halfshaft_stiffness", "drivetrain.halfshaft_stiffness_nm_rad", "N m/rad",
                "half-shaft stiffness k_hs", (2 / 3, 1.0, 4 / 3, 5 / 3)),
     SweepParam("backlash", "drivetrain.backlash_total_deg", "deg", "drivetrain backlash 2 alpha",
