@@ -19,6 +19,7 @@ import argparse
 import csv
 import itertools
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -285,7 +286,8 @@ def _run(args: argparse.Namespace) -> int:
     setup = TuneSetup(cfg, load_params(args.plant_params), args.seed)
     scenarios = args.scenario or ["zebra-bump"]
     total = math.prod(len(v) for v in grid.values())
-    where = f"Dask at {args.scheduler}" if args.scheduler else f"{args.jobs or 'all'} job(s)"
+    where = (f"Dask at {args.scheduler}" if args.scheduler
+             else f"{args.jobs or os.cpu_count() or 1} local process(es)")
     _err(f"tune: {total} grid points x {len(scenarios)} scenario(s) on {where}")
     res = tune(setup, grid, scenarios, args.w1, args.w2, jobs=args.jobs,
                scheduler=args.scheduler,
