@@ -19,6 +19,7 @@ import logging
 import signal
 import threading
 import time
+from dataclasses import replace
 from typing import Any
 
 import can
@@ -42,6 +43,22 @@ def open_bus(cfg: GatewayConfig) -> can.BusABC:
     if cfg.bus.interface == "virtual":
         return can.Bus(interface="virtual", channel=cfg.bus.channel)
     return can.Bus(interface="socketcan", channel=cfg.bus.channel)
+
+
+def time_scaled(cfg: GatewayConfig) -> GatewayConfig:
+    """`cfg` with the NMPC's wall-clock solve budget stretched by `loop.time_scale`.
+
+    Periods, timeouts and rate limits run on the scaled clock, so they stretch by
+    themselves; the solver compares its wall-clock solve time with `budget_ms`, so that
+    budget has to be stretched by the same factor. Without it a time-scaled run (a slow
+    test machine, the vcan0 VM) fails every solve on a budget meant for real time.
+    """
+    scale = cfg.loop.time_scale
+    nmpc = cfg.controller.nmpc
+    if scale == 1.0:
+        return cfg
+    return replace(cfg, controller=replace(
+        cfg.controller, nmpc=replace(nmpc, budget_ms=nmpc.budget_ms * scale)))
 
 
 def load_route(cfg: GatewayConfig, source: str) -> RouteMap:
@@ -185,8 +202,6 @@ def add_subparser(sub: Any) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from dataclasses import replace
-
     cfg = load_config(args.config)
     source = args.config or "default config"
     cfg = replace(
@@ -199,6 +214,7 @@ def _run(args: argparse.Namespace) -> int:
     if not 0.01 <= cfg.loop.time_scale <= 1000:
         raise ConfigError("--time-scale", "loop.time_scale", "a value in [0.01, 1000]",
                           cfg.loop.time_scale)
+    cfg = time_scaled(cfg)
     glog.setup(cfg.logging.level)
     route = load_route(cfg, source)
     from gateway.assemble import build_core
