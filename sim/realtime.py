@@ -3,8 +3,10 @@
 Step k is due at `start + k * step_s * time_scale` on the monotonic clock (deadlines are
 computed from the start, so the schedule does not drift); simulated time is wall elapsed
 divided by `time_scale`. A late step is run at once and counted, the next deadlines stay
-where they were, so the plant catches up instead of slipping. Send errors (ENOBUFS,
-ENETDOWN) are counted and logged rate-limited by the node; `stop` ends the run cleanly.
+where they were, so the plant catches up instead of slipping. Between laps (`loop`) the
+node's reset is not counted as lateness: a reset that overran the next lap's first
+deadline moves the schedule on by the overrun. Send errors (ENOBUFS, ENETDOWN) are
+counted and logged rate-limited by the node; `stop` ends the run cleanly.
 """
 
 from __future__ import annotations
@@ -61,11 +63,18 @@ def run_realtime(params: PlantParams, scenario: Scenario, bus: can.BusABC, *, se
     late_log = RateLimitedLog(_LOG)
     dt = params.integration.step_s
     node = PlantNode(params, scenario, bus, seed=seed, codec=codec, cache_dir=cache_dir)
-    start = clock()
+    start = began = clock()
     offset = 0.0  # simulated time at the start of the lap
     while not stop.is_set():
         if stats.laps:
             node.reset(seed)
+            # The reset (a new initial equilibrium: ~15 ms here, most of a second on a slow
+            # machine) is not simulated time: if it overran the next lap's first deadline,
+            # the schedule restarts after it instead of counting the lap's first steps late
+            # and sending them in a catch-up burst.
+            overrun = clock() - (start + offset * time_scale)
+            if overrun > 0.0:
+                start += overrun
         sent, errors = node.frames_sent, node.send_errors
         lap_end = scenario.duration_s
         if total is not None:
@@ -97,5 +106,5 @@ def run_realtime(params: PlantParams, scenario: Scenario, bus: can.BusABC, *, se
         offset = stats.sim_s + dt  # the next lap's t = 0 falls one step later
         if not loop or (total is not None and stats.sim_s >= total - 1e-9):
             break
-    stats.wall_s = clock() - start
+    stats.wall_s = clock() - began
     return stats
