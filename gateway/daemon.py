@@ -173,10 +173,11 @@ class Daemon:
 
 
 def _stamped(msg: can.Message) -> can.Message:
-    """A copy of a sent frame stamped with wall-clock time, as candump would record it."""
+    """A copy of a sent frame stamped with wall-clock time, as candump would record it,
+    and marked as transmitted (`T` in a candump .log trace, received frames are `R`)."""
     return can.Message(arbitration_id=msg.arbitration_id, data=msg.data,
                        is_extended_id=msg.is_extended_id, dlc=msg.dlc,
-                       timestamp=time.time(), channel=msg.channel)
+                       timestamp=time.time(), channel=msg.channel, is_rx=False)
 
 
 def add_subparser(sub: Any) -> None:
