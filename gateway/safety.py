@@ -127,12 +127,12 @@ def limit_correction(requested: float, active: bool, torque_request: float, now:
         lo_r = last - up if last <= 0.0 else max(last - down, -up)
         hi_r = last + up if last >= 0.0 else min(last + down, up)
         out = min(max(requested, lo_r), hi_r)
-        if window:
-            # The window limits the change; it never moves the correction past the last
-            # value (after a zeroed or forced frame the window holds values further apart).
-            values = [u for _, u in window]
-            out = min(max(out, min(max(values) - cfg.window_max_delta_nm, last)),
-                      max(min(values) + cfg.window_max_delta_nm, last))
+        # The window limits the change against every value of the window and the last one
+        # (held since, however old); it never moves the correction past the last value
+        # (after a zeroed or forced frame the window holds values further apart).
+        values = [u for _, u in window] + [last]
+        out = min(max(out, min(max(values) - cfg.window_max_delta_nm, last)),
+                  max(min(values) + cfg.window_max_delta_nm, last))
         lo, hi = correction_bounds(torque_request, cfg)
         out = min(max(out, lo), hi) if lo <= hi else 0.0
     return out, LimiterState((*window, (now, out)))
