@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import cast
 
 import can
 from hypothesis import HealthCheck, settings
@@ -16,6 +17,12 @@ from gateway.safety import LimiterState, correction_bounds
 CODEC = Codec()
 DB = CODEC.db
 EPS = 1e-9
+
+
+def dbc_values(frame_id: int, data: bytes | bytearray) -> dict[str, float]:
+    """cantools' own decode of a frame: physical values, no choices, no range check."""
+    raw = DB.get_message_by_frame_id(frame_id).decode(bytes(data), decode_choices=False)
+    return {k: float(v) for k, v in cast(Mapping[str, float], raw).items()}
 
 
 def fuzz(examples: int) -> settings:
@@ -83,15 +90,12 @@ def rate_interval(last: float, cfg: SafetyConfig, dt: float) -> tuple[float, flo
     return -up, up
 
 
-def window_interval(prev: LimiterState, now: float, cfg: SafetyConfig
-                    ) -> tuple[float, float] | None:
+def window_interval(prev: LimiterState, now: float, cfg: SafetyConfig) -> tuple[float, float]:
     """The window limit: within `window_max_delta` of every correction of the last
-    `window_s`, relaxed to include the last correction (the window limits change, it never
-    moves the correction past the last value). None when the window is empty."""
-    values = [u for t, u in prev.history if now - t < cfg.window_s - EPS]
-    if not values:
-        return None
+    `window_s` and of the last one (held since, however old), relaxed to include the last
+    (the window limits change, it never moves the correction past the last value)."""
     last = prev.last
+    values = [u for t, u in prev.history if now - t < cfg.window_s - EPS] + [last]
     return (min(max(values) - cfg.window_max_delta_nm, last),
             max(min(values) + cfg.window_max_delta_nm, last))
 
@@ -122,9 +126,8 @@ def check_limiter_step(requested: float, active: bool, torque_request: float, no
     assert lo - EPS <= out <= hi + EPS
     assert cfg.torque_min_nm - EPS <= torque_request + out <= cfg.torque_max_nm + EPS
     f_lo, f_hi = rate_interval(prev.last, cfg, dt)
-    win = window_interval(prev, now, cfg)
-    if win is not None:
-        f_lo, f_hi = max(f_lo, win[0]), min(f_hi, win[1])
+    w_lo, w_hi = window_interval(prev, now, cfg)
+    f_lo, f_hi = max(f_lo, w_lo), min(f_hi, w_hi)
     assert f_lo <= prev.last <= f_hi  # holding the last value always satisfies the limits
     a_lo, a_hi = max(f_lo, lo), min(f_hi, hi)
     if a_lo <= a_hi:

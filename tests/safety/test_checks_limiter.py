@@ -127,3 +127,11 @@ def test_correction_bounds() -> None:
     assert correction_bounds(0.0, CFG) == (-CFG.corr_max_nm, CFG.corr_max_nm)
     assert correction_bounds(50.0, CFG) == (-CFG.corr_max_nm, CFG.torque_max_nm - 50.0)
     assert correction_bounds(-20.0, CFG) == (CFG.torque_min_nm + 20.0, CFG.corr_max_nm)
+
+
+def test_window_counts_the_held_value_on_the_first_frame_and_after_a_gap() -> None:
+    """Regression: with an empty window (first frame, or a gap longer than window_s) the
+    window limit was skipped, so a 10 N m window let the first frame jump by rate_up (15)."""
+    cfg = SafetyConfig(window_max_delta_nm=10.0)
+    assert _step(15.0, LimiterState(), cfg=cfg) == pytest.approx(10.0)
+    assert _step(-15.0, LimiterState(((0.0, 5.0),)), cfg=cfg) == pytest.approx(-5.0)
