@@ -34,6 +34,7 @@ class Notifier:
         try:
             if self._sock is None:
                 self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+                self._sock.setblocking(False)  # a full socket must never stall the loop
             self._sock.sendto(state.encode(), self.address)
             return True
         except OSError:
