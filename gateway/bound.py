@@ -7,18 +7,22 @@ optimised offline for the scenario, within the same limits as the safety layer
 (absolute, motor torque, per-frame rate and per-window change), and every candidate is
 checked on the plant itself, through the bus and the gateway's limiter, in lockstep.
 
-Method: iterated least squares on the plant. The response of the window's acceleration
-error to the correction is linearised as a convolution with the plant's measured pulse
-response (two lockstep runs: a correction step and none, differenced); each iteration runs
-the plant with the current sequence, measures the residual (body acceleration minus the
-eq-37 reference over the KPI window, eq 45) and solves the constrained quadratic program
-for the update (CasADi conic, OSQP); a step that does not lower the measured RMS is
-halved. The objective is the RMS acceleration error (eq 45) plus a small penalty on the
-speed oscillation; VDV and the other KPIs are reported as they come out.
+Method: Gauss-Newton on the plant. The objective is eq 49 with w1 = w2 = 1 (RMS
+acceleration error, eq 45, plus VDV, eq 46) over the KPI window, measured by the same
+analysis as `quadgw analyze`. The response of the window's acceleration error (body
+acceleration minus the eq-37 reference, sampled at fixed distances so that a small speed
+change does not shift the bump) to the correction is linearised as a convolution with the
+plant's measured pulse response (two lockstep runs, differenced). Each iteration solves
+the constrained quadratic model of the objective for the update (CasADi conic, OSQP),
+runs the plant with it, and accepts it only if the measured objective falls (else a
+shorter step is tried). Started from a controller's applied corrections (the demo starts
+from the NMPC's), the bound is never worse than that controller on the objective; on the
+other KPIs it is what it is.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -79,11 +83,11 @@ class BoundResult:
     """The optimised schedule and how it was found."""
 
     schedule: Schedule
-    rms_history: list[float] = field(default_factory=list)
+    rms_history: list[float] = field(default_factory=list)  # objective (eq 49) per iterate
 
     @property
-    def rms(self) -> float:
-        """The best measured RMS acceleration error."""
+    def objective(self) -> float:
+        """The best measured objective, RMS acceleration error plus VDV."""
         return min(self.rms_history)
 
 
@@ -113,67 +117,97 @@ def _evaluate(res: Any, d_w: FloatArray, knots: FloatArray) -> _Eval:
 
 
 def optimise_bound(cfg: GatewayConfig, scenario: Any, params: Any, seed: int = 0,
-                   iterations: int = 8, lead_s: float = 0.8, probe_nm: float = 5.0,
+                   init: Schedule | None = None, iterations: int = 8, lead_s: float = 0.8,
                    progress: Callable[[str], None] | None = None) -> Schedule:
     """Optimise the correction sequence for `scenario`; return the best schedule."""
-    return optimise_bound_result(cfg, scenario, params, seed, iterations, lead_s, probe_nm,
-                                 progress).schedule
+    return optimise_bound_result(cfg, scenario, params, seed, init, iterations, lead_s,
+                                 progress=progress).schedule
+
+
+def _objective(kpis: dict[str, float]) -> float:
+    """Eq 49 with w1 = w2 = 1: RMS acceleration error plus VDV."""
+    return kpis["rms_acc_error"] + kpis["vdv"]
 
 
 def optimise_bound_result(cfg: GatewayConfig, scenario: Any, params: Any, seed: int = 0,
-                          iterations: int = 8, lead_s: float = 0.8, probe_nm: float = 5.0,
+                          init: Schedule | None = None, iterations: int = 8,
+                          lead_s: float = 0.8, probe_nm: float = 5.0,
                           progress: Callable[[str], None] | None = None) -> BoundResult:
-    """As `optimise_bound`, with the RMS of every accepted iterate."""
+    """As `optimise_bound`, with the objective of every accepted iterate.
+
+    `init` (e.g. the corrections a controller actually applied) is the starting sequence
+    and is kept outside the optimised interval, so the bound is never worse than it. The
+    objective is eq 49 with w1 = w2 = 1 (RMS acceleration error plus VDV), measured by
+    the same analysis as `quadgw analyze`.
+    """
     from gateway.demo import scenario_event, vehicle_constants
 
     say = progress or (lambda _text: None)
     event, vp = scenario_event(scenario, cfg), vehicle_constants(cfg)
     dt = 0.01
-    zero = Schedule(0.0, dt, np.zeros(0))
-    base_res = _run(cfg, scenario, params, seed, zero, event, vp)
+    n_all = round(scenario.duration_s / dt) + 1
+    full = np.zeros(n_all) if init is None else np.array(
+        [init.at(k * dt) for k in range(n_all)], dtype=float)
+
+    def run(u_full: FloatArray) -> Any:
+        return _run(cfg, scenario, params, seed, Schedule(0.0, dt, u_full), event, vp)
+
+    base_res = run(full)
     t_all = base_res.grid.t + base_res.grid.t0
     in_w = (base_res.distance >= base_res.window[0]) & (base_res.distance <= base_res.window[1])
     w0, w1 = float(t_all[in_w][0]), float(t_all[in_w][-1])
     d_w = base_res.distance[in_w]
-    t0 = round(w0 - lead_s, 2)
-    n = round((w1 - t0) / dt) + 1
-    knots = t0 + np.arange(n) * dt
-    # The actuator's pulse response, measured on the plant while coasting before the event.
-    t_probe = round(t0 - 1.0, 2)
-    probe_res = _run(cfg, scenario, params, seed,
-                     Schedule(t_probe, dt, np.full(5, probe_nm)), event, vp)
+    i0, i1 = round((w0 - lead_s) / dt), round(w1 / dt) + 1
+    knots = np.arange(i0, i1) * dt
+    n = knots.size
+    # The actuator's pulse response, measured on the plant around the starting sequence.
+    i_probe = max(i0 - 100, 1)
+    probed = full.copy()
+    probed[i_probe:i_probe + 5] += probe_nm
+    probe_res = run(probed)
     lags = np.arange(n) * dt
-    e_base = np.interp(t_probe + lags, t_all, base_res.signals.accel_body - base_res.accel_ref)
-    tp_all = probe_res.grid.t + probe_res.grid.t0
-    e_probe = np.interp(t_probe + lags, tp_all,
-                        probe_res.signals.accel_body - probe_res.accel_ref)
-    h = (e_probe - e_base) / (5 * probe_nm)  # per N m per knot
+    t_probe = i_probe * dt
+    err_base = base_res.signals.accel_body - base_res.accel_ref
+    err_probe = probe_res.signals.accel_body - probe_res.accel_ref
+    h = (np.interp(t_probe + lags, probe_res.grid.t + probe_res.grid.t0, err_probe)
+         - np.interp(t_probe + lags, t_all, err_base)) / (5 * probe_nm)
     h[lags > 1.0 - 1e-9] = 0.0
     cur = _evaluate(base_res, d_w, knots)
-    say(f"bound: baseline RMS {cur.rms:.4f} m/s^2, {n} knots, {d_w.size} window samples")
-    u = np.zeros(n)
-    best = BoundResult(Schedule(t0, dt, u.copy()), [cur.rms])
+    j_cur = _objective(base_res.kpis)
+    say(f"bound: start J {j_cur:.4f} (RMS {base_res.kpis['rms_acc_error']:.4f}, VDV "
+        f"{base_res.kpis['vdv']:.4f}), {n} knots")
+    u = full[i0:i1].copy()
+    best = BoundResult(Schedule(0.0, dt, full.copy()), [j_cur])
     lo, hi = _bounds(cfg, cur.request)
     qp = _Qp(cfg, n, dt)
+    kp = base_res.kpis
     for it in range(iterations):
         lag = cur.t[:, None] - knots[None, :]
         G = np.where(lag >= -1e-9, np.interp(lag, lags, h, right=0.0), 0.0)
-        delta = qp.solve(G, cur.err, u, lo, hi)
-        scale = 1.0
-        for _ in range(3):
+        # local quadratic model of RMS + VDV: d RMS = d RMS^2 / (2 RMS), d VDV likewise
+        a = math.sqrt(1.0 / (2.0 * kp["rms_acc_error"] * cur.err.size))
+        b = math.sqrt(dt / (4.0 * kp["vdv"] ** 3))
+        g_stack = np.vstack([a * G, b * 2.0 * cur.err[:, None] * G])
+        r_stack = np.concatenate([a * cur.err, b * cur.err ** 2])
+        delta = qp.solve(g_stack, r_stack, u, lo, hi)
+        accepted = False
+        for scale in (1.0, 0.5, 0.25, 0.1):
             cand = np.clip(u + scale * delta, lo, hi)
-            ev = _evaluate(_run(cfg, scenario, params, seed, Schedule(t0, dt, cand), event, vp),
-                           d_w, knots)
-            if ev.rms < cur.rms:
-                u, cur = cand, ev
+            trial_full = full.copy()
+            trial_full[i0:i1] = cand
+            res = run(trial_full)
+            if _objective(res.kpis) < j_cur:
+                u, full, kp = cand, trial_full, res.kpis
+                cur, j_cur = _evaluate(res, d_w, knots), _objective(res.kpis)
+                accepted = True
                 break
-            scale *= 0.5
-        else:
+        if not accepted:
             say(f"bound: iteration {it + 1}: no improvement, stopping")
             break
-        best = BoundResult(Schedule(t0, dt, u.copy()), [*best.rms_history, cur.rms])
-        say(f"bound: iteration {it + 1}: RMS {cur.rms:.4f} m/s^2 (step {scale:g})")
-        if len(best.rms_history) > 2 and best.rms_history[-2] - cur.rms < 1e-3 * cur.rms:
+        best = BoundResult(Schedule(0.0, dt, full.copy()), [*best.rms_history, j_cur])
+        say(f"bound: iteration {it + 1}: J {j_cur:.4f} (RMS {kp['rms_acc_error']:.4f}, "
+            f"VDV {kp['vdv']:.4f}, step {scale:g})")
+        if best.rms_history[-2] - j_cur < 2e-3 * j_cur:
             break
     return best
 

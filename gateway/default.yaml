@@ -36,14 +36,14 @@ route:
 controller:
   kind: nmpc              # nmpc, or passive (the gateway on the bus, correction zero)
   speed_ref_tau_s: 2.0    # the reference speed (eq 37 integrated) follows the measured one this slowly
-  nmpc:                   # the NMPC (nmpc/ocp.py: NmpcSettings); weights tuned on zebra-bump
+  nmpc:                   # the NMPC (nmpc/ocp.py: NmpcSettings); weights from `quadgw tune` on zebra-bump
     steps: [0.01, 0.01, 0.01, 0.01, 0.05, 0.05, 0.05, 0.05]  # horizon after the delay, s
     substep: 0.01         # RK4 substep, s
     iterations: 1         # Gauss-Newton iterations per cycle (real-time iteration)
     qp_solver: daqp       # daqp, qpoases, osqp or hpipm
-    q_acc: 1.0            # acceleration error (eqs 34-37)
+    q_acc: 3.0            # acceleration error (eqs 34-37)
     q_terminal: 0.01      # terminal acceleration error
-    r_du: 0.001           # change of correction
+    r_du: 0.0003          # change of correction
     r_u: 1.0e-06          # correction
     q_speed: 100.0        # speed lost against the reference speed
     corr_max: 15.0        # never above safety.corr_max_nm

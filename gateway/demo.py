@@ -18,6 +18,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from gateway import kpi
 from gateway.analyze import TraceResult, analyze_trace, decode_frames
 from gateway.codec import Codec
@@ -126,10 +128,11 @@ def _run(args: argparse.Namespace) -> int:
                             codec=codec),
             run_and_analyze("nmpc", cfg, scenario, params, args.seed, out, codec=codec)]
     if not args.no_bound:
-        from gateway.bound import BoundController, optimise_bound
+        from gateway.bound import BoundController, Schedule, optimise_bound
 
         _progress("bound: optimising the whole correction sequence on the plant")
-        bound = optimise_bound(cfg, scenario, params, args.seed, progress=_progress)
+        start = Schedule(0.0, 0.01, np.array([0.0] + [r.correction for r in runs[1].run.records]))
+        bound = optimise_bound(cfg, scenario, params, args.seed, init=start, progress=_progress)
         ctrl = BoundController(bound)
         runs.append(run_and_analyze("bound", cfg, scenario, params, args.seed, out,
                                     controller=ctrl, codec=codec, hook=ctrl.hook))
