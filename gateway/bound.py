@@ -14,10 +14,11 @@ acceleration minus the eq-37 reference, sampled at fixed distances so that a sma
 change does not shift the bump) to the correction is linearised as a convolution with the
 plant's measured pulse response (two lockstep runs, differenced). Each iteration solves
 the constrained quadratic model of the objective for the update (CasADi conic, OSQP),
-runs the plant with it, and accepts it only if the measured objective falls (else a
-shorter step is tried). Started from a controller's applied corrections (the demo starts
-from the NMPC's), the bound is never worse than that controller on the objective; on the
-other KPIs it is what it is.
+runs the plant with it, and accepts it only if the measured objective falls (a trust
+region on the update, widened after a success and narrowed after a failure, keeps the
+linear model honest across the drivetrain lash). Started from a controller's applied
+corrections (the demo starts from the NMPC's), the bound is never worse than that
+controller on the objective; on the other KPIs it is what it is.
 """
 
 from __future__ import annotations
@@ -162,15 +163,16 @@ def optimise_bound_result(cfg: GatewayConfig, scenario: Any, params: Any, seed: 
     n = knots.size
     # The actuator's pulse response, measured on the plant around the starting sequence.
     i_probe = max(i0 - 100, 1)
-    probed = full.copy()
-    probed[i_probe:i_probe + 5] += probe_nm
-    probe_res = run(probed)
     lags = np.arange(n) * dt
     t_probe = i_probe * dt
-    err_base = base_res.signals.accel_body - base_res.accel_ref
-    err_probe = probe_res.signals.accel_body - probe_res.accel_ref
-    h = (np.interp(t_probe + lags, probe_res.grid.t + probe_res.grid.t0, err_probe)
-         - np.interp(t_probe + lags, t_all, err_base)) / (5 * probe_nm)
+    resp = []
+    for sign in (1.0, -1.0):  # central difference: the drivetrain lash is not symmetric
+        probed = full.copy()
+        probed[i_probe:i_probe + 5] += sign * probe_nm
+        pr = run(probed)
+        resp.append(np.interp(t_probe + lags, pr.grid.t + pr.grid.t0,
+                              pr.signals.accel_body - pr.accel_ref))
+    h = (resp[0] - resp[1]) / (2 * 5 * probe_nm)
     h[lags > 1.0 - 1e-9] = 0.0
     cur = _evaluate(base_res, d_w, knots)
     j_cur = _objective(base_res.kpis)
@@ -181,6 +183,7 @@ def optimise_bound_result(cfg: GatewayConfig, scenario: Any, params: Any, seed: 
     lo, hi = _bounds(cfg, cur.request)
     qp = _Qp(cfg, n, dt)
     kp = base_res.kpis
+    radius = 3.0  # trust region of the update, N m per knot
     for it in range(iterations):
         lag = cur.t[:, None] - knots[None, :]
         G = np.where(lag >= -1e-9, np.interp(lag, lags, h, right=0.0), 0.0)
@@ -189,10 +192,11 @@ def optimise_bound_result(cfg: GatewayConfig, scenario: Any, params: Any, seed: 
         b = math.sqrt(dt / (4.0 * kp["vdv"] ** 3))
         g_stack = np.vstack([a * G, b * 2.0 * cur.err[:, None] * G])
         r_stack = np.concatenate([a * cur.err, b * cur.err ** 2])
-        delta = qp.solve(g_stack, r_stack, u, lo, hi)
         accepted = False
-        for scale in (1.0, 0.5, 0.25, 0.1):
-            cand = np.clip(u + scale * delta, lo, hi)
+        for _ in range(4):
+            delta = qp.solve(g_stack, r_stack, u, np.maximum(lo, u - radius),
+                             np.minimum(hi, u + radius))
+            cand = np.clip(u + delta, lo, hi)
             trial_full = full.copy()
             trial_full[i0:i1] = cand
             res = run(trial_full)
@@ -200,13 +204,15 @@ def optimise_bound_result(cfg: GatewayConfig, scenario: Any, params: Any, seed: 
                 u, full, kp = cand, trial_full, res.kpis
                 cur, j_cur = _evaluate(res, d_w, knots), _objective(res.kpis)
                 accepted = True
+                radius *= 1.5
                 break
+            radius /= 3.0
         if not accepted:
             say(f"bound: iteration {it + 1}: no improvement, stopping")
             break
         best = BoundResult(Schedule(0.0, dt, full.copy()), [*best.rms_history, j_cur])
         say(f"bound: iteration {it + 1}: J {j_cur:.4f} (RMS {kp['rms_acc_error']:.4f}, "
-            f"VDV {kp['vdv']:.4f}, step {scale:g})")
+            f"VDV {kp['vdv']:.4f}, trust radius {radius:.2g} N m)")
         if best.rms_history[-2] - j_cur < 2e-3 * j_cur:
             break
     return best

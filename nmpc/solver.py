@@ -113,6 +113,35 @@ def qp_options(name: str, n: int) -> dict[str, Any]:
     return {"error_on_fail": False}
 
 
+# Built problems per (structural settings, model): building the SX graph and hashing its
+# C source costs seconds, so controllers of the same problem (tests, tuning, lockstep
+# runs in one process) share the compiled functions; each keeps its own buffers and state.
+_BUILT: dict[tuple[Any, ...], tuple[Ocp, ca.Function, ca.Function, ca.Function]] = {}
+
+
+def _structure_key(s: NmpcSettings, p: ModelParams) -> tuple[Any, ...]:
+    return (s.steps, s.substep, s.delay(p), s.loop_dt, s.compile, s.cache_dir, p)
+
+
+def _build(s: NmpcSettings, p: ModelParams, ocp: Ocp | None
+           ) -> tuple[Ocp, ca.Function, ca.Function, ca.Function]:
+    key = _structure_key(s, p)
+    if ocp is None and key in _BUILT:
+        return _BUILT[key]
+    o = ocp or build_ocp(s, p)
+    jac = ca.jacobian(o.residual, o.u)
+    gn = ca.Function("quadgw_nmpc_gn", [o.u, o.p],
+                     [o.residual, ca.densify(ca.mtimes(jac.T, jac)),
+                      ca.densify(ca.mtimes(jac.T, o.residual))])
+    res = ca.Function("quadgw_nmpc_res", [o.u, o.p], [o.residual])
+    cache = Path(s.cache_dir) if s.cache_dir else None
+    built = (o, compiled(gn, cache, s.compile), compiled(res, cache, s.compile),
+             ca.Function("quadgw_nmpc_predict", [o.u, o.p], [o.states, o.accel]))
+    if ocp is None:
+        _BUILT[key] = built
+    return built
+
+
 class RtiController:
     """Road-preview NMPC torque correction (real-time iteration, warm started)."""
 
@@ -120,21 +149,15 @@ class RtiController:
                  params: ModelParams | None = None, ocp: Ocp | None = None) -> None:
         self.settings = settings or NmpcSettings()
         self.params = params or ModelParams()
-        self.ocp = ocp or build_ocp(self.settings, self.params)
-        if self.ocp.params != self.params or self.ocp.grid != make_grid(self.settings,
-                                                                         self.params):
+        if ocp is not None and (ocp.params != self.params or ocp.grid != make_grid(
+                self.settings, self.params)):
             raise ValueError("the OCP was built for other model parameters or another grid")
+        self.ocp, gn, res, predict = _build(self.settings, self.params, ocp)
         o, s = self.ocp, self.settings
         n = o.grid.n_controls
-        jac = ca.jacobian(o.residual, o.u)
-        gn = ca.Function("quadgw_nmpc_gn", [o.u, o.p],
-                         [o.residual, ca.densify(ca.mtimes(jac.T, jac)),
-                          ca.densify(ca.mtimes(jac.T, o.residual))])
-        res = ca.Function("quadgw_nmpc_res", [o.u, o.p], [o.residual])
-        cache = Path(s.cache_dir) if s.cache_dir else None
-        self._gn = _Buffered(compiled(gn, cache, s.compile))
-        self._res = _Buffered(compiled(res, cache, s.compile))
-        self._predict = ca.Function("quadgw_nmpc_predict", [o.u, o.p], [o.states, o.accel])
+        self._gn = _Buffered(gn)
+        self._res = _Buffered(res)
+        self._predict = predict
         qp = ca.conic("quadgw_nmpc_qp", s.qp_solver,
                       {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity(0, n)},
                       qp_options(s.qp_solver, n))
