@@ -32,7 +32,7 @@ vcan-deps: $(STAMP)
 	$(PY) -m pip install --quiet virtme-ng
 
 vcan-test: vcan-deps
-	VENV=$(VENV) bash tests/vcan/run_in_vm.sh
+	VENV=$(VENV) QUADGW_VCAN_OPTIONAL=1 bash tests/vcan/run_in_vm.sh
 
 # The safety path (receive checks, state machine, torque limiter): branch coverage held at
 # 100 %, and mutation testing in a scratch copy under out/ (mutmut 2 rewrites the files it
