@@ -39,6 +39,7 @@ from gateway.lockstep import run_lockstep
 from gateway.safety import correction_bounds
 
 FloatArray = np.ndarray
+PROBE_LEAD_S = 0.5
 
 
 @dataclass
@@ -161,8 +162,10 @@ def optimise_bound_result(cfg: GatewayConfig, scenario: Any, params: Any, seed: 
     i0, i1 = round((w0 - lead_s) / dt), round(w1 / dt) + 1
     knots = np.arange(i0, i1) * dt
     n = knots.size
-    # The actuator's pulse response, measured on the plant around the starting sequence.
-    i_probe = max(i0 - 100, 1)
+    # The actuator's pulse response, measured on the plant around the starting sequence,
+    # while coasting just before the event (earlier, the torque release is still crossing
+    # the drivetrain lash and the response is another one); kept up to the event.
+    i_probe = round((w0 - PROBE_LEAD_S) / dt)
     lags = np.arange(n) * dt
     t_probe = i_probe * dt
     resp = []
@@ -173,7 +176,7 @@ def optimise_bound_result(cfg: GatewayConfig, scenario: Any, params: Any, seed: 
         resp.append(np.interp(t_probe + lags, pr.grid.t + pr.grid.t0,
                               pr.signals.accel_body - pr.accel_ref))
     h = (resp[0] - resp[1]) / (2 * 5 * probe_nm)
-    h[lags > 1.0 - 1e-9] = 0.0
+    h[lags > PROBE_LEAD_S - 0.05 + 1e-9] = 0.0
     cur = _evaluate(base_res, d_w, knots)
     j_cur = _objective(base_res.kpis)
     say(f"bound: start J {j_cur:.4f} (RMS {base_res.kpis['rms_acc_error']:.4f}, VDV "
