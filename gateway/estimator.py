@@ -14,8 +14,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from gateway.config import EstimatorConfig
 
 
@@ -40,46 +38,54 @@ class Estimate:
 
 
 class Estimator:
-    """Kalman filter on (speed, acceleration) plus filtered suspension travel and rate."""
+    """Kalman filter on (speed, acceleration) plus filtered suspension travel and rate.
+
+    Plain floats rather than numpy: the filter is 2x2, and small numpy arrays cost more in
+    call overhead than the arithmetic (tens of times more on an emulated test machine).
+    """
 
     def __init__(self, cfg: EstimatorConfig, r_front: float, dt: float) -> None:
         self.cfg, self.r_front, self.dt = cfg, r_front, dt
         q = cfg.process_noise
-        self._F = np.array([[1.0, dt], [0.0, 1.0]])
-        self._Q = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
-        self._R = cfg.speed_noise**2
-        alpha = 1.0 - math.exp(-2.0 * math.pi * cfg.accel_cutoff_hz * dt)
-        self._alpha = alpha
+        self._q = (q * dt**3 / 3, q * dt**2 / 2, q * dt)  # white-jerk process noise
+        self._r = cfg.speed_noise**2
+        self._alpha = 1.0 - math.exp(-2.0 * math.pi * cfg.accel_cutoff_hz * dt)
         self.reset()
 
     def reset(self) -> None:
         """Forget the history (after stale inputs)."""
-        self._x: np.ndarray | None = None
-        self._P = np.diag([1.0, 4.0])
-        self._travel: np.ndarray | None = None
-        self._rate = np.zeros(4)
+        self._v: float | None = None
+        self._a = 0.0
+        self._p = [1.0, 0.0, 4.0]  # P00, P01, P11
+        self._travel: list[float] = []
+        self._rate = [0.0, 0.0, 0.0, 0.0]
         self._accel_lp = 0.0
 
     def update(self, m: Measurements) -> Estimate:
         """Fold in one cycle's measurements and return the estimate."""
         v_meas = m.wheel_omega[0] * self.r_front
-        travel = np.asarray(m.travel_m, dtype=float)
-        if self._x is None or self._travel is None:
-            self._x = np.array([v_meas, 0.0])
-            self._travel = travel.copy()
+        alpha, dt = self._alpha, self.dt
+        if self._v is None:
+            self._v, self._a = v_meas, 0.0
+            self._travel = list(m.travel_m)
         else:
-            x = self._F @ self._x
-            P = self._F @ self._P @ self._F.T + self._Q
-            s = P[0, 0] + self._R
-            k = P[:, 0] / s
-            x = x + k * (v_meas - x[0])
-            self._P = P - np.outer(k, P[0, :])
-            self._x = x
+            p00, p01, p11 = self._p
+            q0, q1, q2 = self._q
+            # predict: x = F x, P = F P F' + Q with F = [[1, dt], [0, 1]]
+            v, a = self._v + dt * self._a, self._a
+            p00, p01, p11 = (p00 + 2 * dt * p01 + dt * dt * p11 + q0, p01 + dt * p11 + q1,
+                             p11 + q2)
+            # update with the speed measurement
+            s = p00 + self._r
+            k0, k1 = p00 / s, p01 / s
+            innov = v_meas - v
+            self._v, self._a = v + k0 * innov, a + k1 * innov
+            self._p = [p00 - k0 * p00, p01 - k0 * p01, p11 - k1 * p01]
             prev = self._travel
-            self._travel = prev + self._alpha * (travel - prev)
-            self._rate = self._rate + self._alpha * ((self._travel - prev) / self.dt - self._rate)
-        self._accel_lp += self._alpha * (float(self._x[1]) - self._accel_lp)
-        return Estimate(speed=float(self._x[0]), accel=self._accel_lp,
-                        travel_m=tuple(float(v) for v in self._travel),
-                        travel_rate=tuple(float(v) for v in self._rate),
-                        motor_torque=m.torque_actual)
+            new = [p + alpha * (t - p) for p, t in zip(prev, m.travel_m, strict=True)]
+            self._rate = [r + alpha * ((n - p) / dt - r)
+                          for r, n, p in zip(self._rate, new, prev, strict=True)]
+            self._travel = new
+        self._accel_lp += alpha * (self._a - self._accel_lp)
+        return Estimate(speed=self._v, accel=self._accel_lp, travel_m=tuple(self._travel),
+                        travel_rate=tuple(self._rate), motor_torque=m.torque_actual)

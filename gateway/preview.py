@@ -20,17 +20,26 @@ EnvelopeFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 class PreviewSampler:
-    """Fixed-shape preview array (n_nodes, 8): w at FL, FR, RL, RR then tan(beta) likewise."""
+    """Fixed-shape preview array (n_nodes, 8): w at FL, FR, RL, RR then tan(beta) likewise.
+
+    The enveloped tracks are resampled once onto a uniform grid, so each cycle is a single
+    vectorised linear interpolation for all wheels and both quantities.
+    """
 
     def __init__(self, route: RouteMap, envelope: EnvelopeFn, a: float, b: float,
-                 node_times: np.ndarray) -> None:
-        self.stations = np.asarray(route.station, dtype=float)
-        w_l, tb_l = envelope(self.stations, np.asarray(route.z_left, dtype=float))
-        w_r, tb_r = envelope(self.stations, np.asarray(route.z_right, dtype=float))
-        self._tracks = (w_l, w_r, tb_l, tb_r)
-        self.offsets = np.array([a, a, -b, -b])
+                 node_times: np.ndarray, grid_m: float = 0.005) -> None:
+        stations = np.asarray(route.station, dtype=float)
+        w_l, tb_l = envelope(stations, np.asarray(route.z_left, dtype=float))
+        w_r, tb_r = envelope(stations, np.asarray(route.z_right, dtype=float))
+        n = max(int(np.ceil((stations[-1] - stations[0]) / grid_m)) + 1, 2)
+        self.s0, self.ds = float(stations[0]), (float(stations[-1]) - float(stations[0])) / (n - 1)
+        grid = self.s0 + self.ds * np.arange(n)
+        # table[:, c] for the preview's columns: w FL, FR, RL, RR, tan(beta) FL, FR, RL, RR
+        cols = (w_l, w_r, w_l, w_r, tb_l, tb_r, tb_l, tb_r)
+        self._table = np.column_stack([np.interp(grid, stations, c) for c in cols])
+        self._cols = np.arange(8)
+        self.offsets = np.array([a, a, -b, -b] * 2)
         self.node_times = np.asarray(node_times, dtype=float)
-        self._out = np.zeros((self.node_times.size, 8))
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -39,14 +48,11 @@ class PreviewSampler:
 
     def sample(self, station: float, speed: float) -> np.ndarray:
         """Preview for the vehicle at `station` moving at `speed` (a fresh array)."""
-        out = self._out
-        ahead = station + max(speed, 0.0) * self.node_times
-        w_l, w_r, tb_l, tb_r = self._tracks
-        for col, (off, w, tb) in enumerate(((self.offsets[0], w_l, tb_l),
-                                            (self.offsets[1], w_r, tb_r),
-                                            (self.offsets[2], w_l, tb_l),
-                                            (self.offsets[3], w_r, tb_r))):
-            x = ahead + off
-            out[:, col] = np.interp(x, self.stations, w)
-            out[:, 4 + col] = np.interp(x, self.stations, tb)
-        return out.copy()
+        x = (station + max(speed, 0.0) * self.node_times)[:, None] + self.offsets[None, :]
+        f = np.clip((x - self.s0) / self.ds, 0.0, self._table.shape[0] - 1.0)
+        i = np.minimum(f.astype(np.intp), self._table.shape[0] - 2)
+        frac = f - i
+        lo = self._table[i, self._cols]
+        hi = self._table[i + 1, self._cols]
+        out: np.ndarray = lo + frac * (hi - lo)
+        return out
