@@ -58,13 +58,16 @@ def bench_solver(cfg: GatewayConfig, scenario: str = "zebra-bump",
                  max_cases: int = 400) -> dict[str, Any]:
     """RTI vs ipopt on the solver inputs of a closed-loop run (nmpc.bench.bench_solver)."""
     from gateway.assemble import make_controller
-    from gateway.lockstep import run_lockstep
+    from gateway.lockstep import LOCKSTEP_BUDGET_MS, run_lockstep
     from nmpc.bench import bench_solver as core_bench
     from sim.params import load_params
     from sim.scenario import load_scenario
 
     sc = load_scenario(scenario)
-    ctrl = make_controller(cfg, 0.01)
+    # the states come from the closed loop as lockstep runs it: no wall-clock budget there
+    run_cfg = replace(cfg, controller=replace(cfg.controller, nmpc=replace(
+        cfg.controller.nmpc, budget_ms=LOCKSTEP_BUDGET_MS)))
+    ctrl = make_controller(run_cfg, 0.01)
     rec = _Recorder(ctrl)
     run_lockstep(cfg, sc, load_params(), controller=rec)
     cases = _around_event(rec.cases, max_cases)
