@@ -261,3 +261,61 @@ class _Qp:
         sol = self.solver(h=h, g=g, a=self.a, lba=-self.lim_vec - au, uba=self.lim_vec - au,
                           lbx=lo - u, ubx=hi - u)
         return np.asarray(sol["x"]).ravel()
+
+
+def add_subparser(sub: Any) -> None:
+    """Register the `bound` subcommand."""
+    p = sub.add_parser(
+        "bound", help="the best reduction any controller with this actuator could reach",
+        description="Optimise the whole correction sequence offline, non-causally, on the "
+                    "plant itself for a scenario (same delay, lag, torque, rate and window "
+                    "limits as the gateway), starting from the NMPC's corrections; write "
+                    "its trace and print its KPIs beside passive.")
+    p.add_argument("--scenario", default="zebra-bump", metavar="NAME",
+                   help="scenario name or YAML file (default: zebra-bump)")
+    p.add_argument("--config", metavar="FILE", help="gateway configuration")
+    p.add_argument("--plant-params", metavar="FILE", help="plant parameter file")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the plant's sensors")
+    p.add_argument("--out", default="out/bound", metavar="DIR", help="output folder")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_run_cmd)
+
+
+def _run_cmd(args: Any) -> int:
+    import json
+    from dataclasses import replace
+    from pathlib import Path
+
+    from gateway import kpi
+    from gateway import log as glog
+    from gateway.config import load_config
+    from gateway.demo import _progress, run_and_analyze
+    from sim.params import load_params
+    from sim.scenario import load_scenario
+
+    glog.setup("warning")
+    cfg = load_config(args.config)
+    params = load_params(args.plant_params)
+    scenario = load_scenario(args.scenario)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    passive = run_and_analyze("passive", replace(cfg, controller=replace(
+        cfg.controller, kind="passive")), scenario, params, args.seed, out)
+    nmpc = run_and_analyze("nmpc", cfg, scenario, params, args.seed, out)
+    start = Schedule(0.0, 0.01, np.array([0.0] + [r.correction for r in nmpc.run.records]))
+    sched = optimise_bound(cfg, scenario, params, args.seed, init=start, progress=_progress)
+    ctrl = BoundController(sched)
+    bound = run_and_analyze("bound", cfg, scenario, params, args.seed, out, controller=ctrl,
+                            hook=ctrl.hook)
+    report = {"scenario": scenario.name, "passive": passive.result.kpis,
+              "bound": bound.result.kpis,
+              "reduction_pct": kpi.reduction_pct(passive.result.kpis, bound.result.kpis),
+              "trace": str(bound.trace_path)}
+    if args.json:
+        print(json.dumps(report))
+    else:
+        for key in kpi.KPI_KEYS:
+            print(f"{key:<22}{passive.result.kpis[key]:>11.4f}{bound.result.kpis[key]:>11.4f}"
+                  f"{report['reduction_pct'][key]:>9.1f}%")  # type: ignore[index]
+        print(f"trace: {bound.trace_path}")
+    return 0

@@ -18,6 +18,7 @@ _SUBCOMMAND_MODULES = (
     "gateway.daemon",
     "sim.cli",
     "gateway.demo",
+    "gateway.bound",
     "gateway.analyze",
     "gateway.logcmd",
     "gateway.bench",
