@@ -263,21 +263,30 @@ class _Qp:
         return np.asarray(sol["x"]).ravel()
 
 
+def bound_run(cfg: GatewayConfig, scenario: Any, params: Any, seed: int, out: Any,
+              nmpc: Any, codec: Any = None) -> Any:
+    """The bound started from an NMPC run's corrections, replayed and analysed (a DemoRun)."""
+    from gateway.demo import _progress, run_and_analyze
+
+    _progress("bound: optimising the whole correction sequence on the plant")
+    start = Schedule(0.0, 0.01, np.array([0.0] + [r.correction for r in nmpc.run.records]))
+    sched = optimise_bound(cfg, scenario, params, seed, init=start, progress=_progress)
+    ctrl = BoundController(sched)
+    return run_and_analyze("bound", cfg, scenario, params, seed, out, controller=ctrl,
+                           codec=codec, hook=ctrl.hook)
+
+
 def add_subparser(sub: Any) -> None:
     """Register the `bound` subcommand."""
+    from gateway.demo import add_run_arguments
+
     p = sub.add_parser(
         "bound", help="the best reduction any controller with this actuator could reach",
         description="Optimise the whole correction sequence offline, non-causally, on the "
                     "plant itself for a scenario (same delay, lag, torque, rate and window "
                     "limits as the gateway), starting from the NMPC's corrections; write "
                     "its trace and print its KPIs beside passive.")
-    p.add_argument("--scenario", default="zebra-bump", metavar="NAME",
-                   help="scenario name or YAML file (default: zebra-bump)")
-    p.add_argument("--config", metavar="FILE", help="gateway configuration")
-    p.add_argument("--plant-params", metavar="FILE", help="plant parameter file")
-    p.add_argument("--seed", type=int, default=0, help="random seed of the plant's sensors")
-    p.add_argument("--out", default="out/bound", metavar="DIR", help="output folder")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_run_arguments(p, "out/bound")
     p.set_defaults(func=_run_cmd)
 
 
@@ -289,7 +298,7 @@ def _run_cmd(args: Any) -> int:
     from gateway import kpi
     from gateway import log as glog
     from gateway.config import load_config
-    from gateway.demo import _progress, run_and_analyze
+    from gateway.demo import run_and_analyze
     from sim.params import load_params
     from sim.scenario import load_scenario
 
@@ -302,20 +311,15 @@ def _run_cmd(args: Any) -> int:
     passive = run_and_analyze("passive", replace(cfg, controller=replace(
         cfg.controller, kind="passive")), scenario, params, args.seed, out)
     nmpc = run_and_analyze("nmpc", cfg, scenario, params, args.seed, out)
-    start = Schedule(0.0, 0.01, np.array([0.0] + [r.correction for r in nmpc.run.records]))
-    sched = optimise_bound(cfg, scenario, params, args.seed, init=start, progress=_progress)
-    ctrl = BoundController(sched)
-    bound = run_and_analyze("bound", cfg, scenario, params, args.seed, out, controller=ctrl,
-                            hook=ctrl.hook)
-    report = {"scenario": scenario.name, "passive": passive.result.kpis,
-              "bound": bound.result.kpis,
-              "reduction_pct": kpi.reduction_pct(passive.result.kpis, bound.result.kpis),
-              "trace": str(bound.trace_path)}
+    bound = bound_run(cfg, scenario, params, args.seed, out, nmpc)
+    red = kpi.reduction_pct(passive.result.kpis, bound.result.kpis)
     if args.json:
-        print(json.dumps(report))
+        print(json.dumps({"scenario": scenario.name, "passive": passive.result.kpis,
+                          "bound": bound.result.kpis, "reduction_pct": red,
+                          "trace": str(bound.trace_path)}))
     else:
         for key in kpi.KPI_KEYS:
             print(f"{key:<22}{passive.result.kpis[key]:>11.4f}{bound.result.kpis[key]:>11.4f}"
-                  f"{report['reduction_pct'][key]:>9.1f}%")  # type: ignore[index]
+                  f"{red[key]:>9.1f}%")
         print(f"trace: {bound.trace_path}")
     return 0

@@ -18,8 +18,6 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from gateway import kpi
 from gateway.analyze import TraceResult, analyze_trace, decode_frames
 from gateway.codec import Codec
@@ -99,15 +97,20 @@ def add_subparser(sub: Any) -> None:
                     "NMPC, bound), write the traces and the Fig. 27 plot to the output "
                     "folder, and print the KPI table (paper eqs 45-48) with the percent "
                     "reductions and the NMPC's share of the bound's reduction.")
+    add_run_arguments(p, "out/demo")
+    p.add_argument("--no-bound", action="store_true", help="skip the bound (faster)")
+    p.set_defaults(func=_run)
+
+
+def add_run_arguments(p: Any, out_default: str) -> None:
+    """The options shared by the lockstep experiment commands (demo, bound)."""
     p.add_argument("--scenario", default="zebra-bump", metavar="NAME",
                    help="scenario name or YAML file (default: zebra-bump)")
     p.add_argument("--config", metavar="FILE", help="gateway configuration (default: packaged)")
     p.add_argument("--plant-params", metavar="FILE", help="plant parameter file")
     p.add_argument("--seed", type=int, default=0, help="random seed of the plant's sensors")
-    p.add_argument("--out", default="out/demo", metavar="DIR", help="output folder")
-    p.add_argument("--no-bound", action="store_true", help="skip the bound (faster)")
+    p.add_argument("--out", default=out_default, metavar="DIR", help="output folder")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -128,14 +131,9 @@ def _run(args: argparse.Namespace) -> int:
                             codec=codec),
             run_and_analyze("nmpc", cfg, scenario, params, args.seed, out, codec=codec)]
     if not args.no_bound:
-        from gateway.bound import BoundController, Schedule, optimise_bound
+        from gateway.bound import bound_run
 
-        _progress("bound: optimising the whole correction sequence on the plant")
-        start = Schedule(0.0, 0.01, np.array([0.0] + [r.correction for r in runs[1].run.records]))
-        bound = optimise_bound(cfg, scenario, params, args.seed, init=start, progress=_progress)
-        ctrl = BoundController(bound)
-        runs.append(run_and_analyze("bound", cfg, scenario, params, args.seed, out,
-                                    controller=ctrl, codec=codec, hook=ctrl.hook))
+        runs.append(bound_run(cfg, scenario, params, args.seed, out, runs[1], codec))
     plot = out / "demo.png"
     plot_comparison([r.result for r in runs], plot, [r.label for r in runs])
     k = {r.label: r.result.kpis for r in runs}
