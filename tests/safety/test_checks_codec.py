@@ -51,15 +51,33 @@ def test_encode_unprotected_is_plain_cantools() -> None:
     assert bytes(msg.data) == DB.encode_message("WheelSpeeds", vals)
 
 
+def test_encode_refuses_unknown_message() -> None:
+    with pytest.raises(CodecError, match=r"^unknown message 'NoSuchMessage'$"):
+        CODEC.encode("NoSuchMessage", {})
+
+
 @pytest.mark.parametrize(("name", "values", "counter"), [
-    ("NoSuchMessage", {}, None),
     (TQ, {"TorqueRequest": 61.0, "ComfortEnable": 1}, None),  # out of range
     (TQ, {"ComfortEnable": 1}, None),  # a signal missing
     (TQ, {"TorqueRequest": 1.0, "ComfortEnable": 1}, 15),  # counter 15 is never sent
 ])
 def test_encode_refuses(name: str, values: dict[str, float], counter: int | None) -> None:
-    with pytest.raises(CodecError, match=name):
+    with pytest.raises(CodecError, match=rf"^{name}: .+") as err:
         CODEC.encode(name, values, counter=counter)
+    assert err.value.__cause__ is not None
+
+
+def test_encode_default_timestamp_is_zero() -> None:
+    assert CODEC.encode("WheelSpeeds", midrange("WheelSpeeds")).timestamp == 0.0
+
+
+def test_dbc_is_loaded_strictly(tmp_path: Path) -> None:
+    """A DBC with overlapping signals is refused at start-up, not decoded wrongly."""
+    dbc = tmp_path / "overlap.dbc"
+    dbc.write_text('VERSION ""\nNS_ :\nBS_:\nBU_: A\nBO_ 100 Bad: 2 A\n'
+                   ' SG_ One : 0|16@1+ (1,0) [0|0] "" A\n SG_ Two : 8|8@1+ (1,0) [0|0] "" A\n')
+    with pytest.raises(Exception, match="overlap"):
+        Codec(dbc)
 
 
 def test_decode_stamps_with_now_or_the_frame_time() -> None:
@@ -82,6 +100,7 @@ def test_not_data() -> None:
     for flags in ({"error": True}, {"remote": True}):
         res = _bad(CODEC.decode(raw_frame(TQ_ID, bytes(good.data), **flags), now=1.0))
         assert res.kind is FrameError.NOT_DATA and res.name is None
+        assert res.detail == "error or remote frame"
         assert res.frame_id == TQ_ID and res.timestamp == 1.0
 
 
@@ -151,7 +170,9 @@ def test_range_limits_are_inclusive_and_one_lsb_beyond_is_refused(name: str,
             assert isinstance(res, Decoded) and res.values[signal] == pytest.approx(raw * sig.scale)
         else:
             bad = _bad(res)
-            assert bad.kind is FrameError.OUT_OF_RANGE and bad.detail.startswith(f"{signal}=")
+            assert bad.kind is FrameError.OUT_OF_RANGE
+            assert bad.detail == (f"{signal}={raw * sig.scale:g} outside "
+                                  f"[{sig.minimum:g}, {sig.maximum:g}]")
 
 
 def test_signal_without_range_is_not_range_checked(tmp_path: Path) -> None:
@@ -174,9 +195,23 @@ def test_checker_counts_and_logs_every_class(caplog: pytest.LogCaptureFixture) -
     assert rx.stats.good == 1 and rx.stats.bad_total == 2
     assert rx.stats.bad[FrameError.UNKNOWN_ID] == 1 and rx.stats.bad[FrameError.WRONG_DLC] == 1
     assert set(rx.stats.bad) == set(FrameError)
-    text = caplog.text
-    assert "bad frame" in text and "kind=unknown_id" in text and "id=0x7FF" in text
-    assert "kind=wrong_dlc" in text and "count=1" in text
+    assert [(r.name, r.levelno, r.getMessage()) for r in caplog.records] == [
+        ("quadgw.codec", logging.WARNING, "bad frame kind=unknown_id id=0x7FF detail=\"id 0x7FF\""
+         " count=1"),
+        ("quadgw.codec", logging.WARNING, "bad frame kind=wrong_dlc id=0x100 detail=\"dlc 3 len 3,"
+         " expected 8\" count=1")]
+
+
+def test_checker_logs_each_class_at_most_every_5_s(caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.WARNING, logger="quadgw.codec")
+    rx = RxChecker(CODEC)
+    clock = [0.0]
+    rx._rlog._clock = lambda: clock[0]  # the log's own clock (private: no public hook)
+    for t in (0.0, 4.9, 5.0):
+        clock[0] = t
+        rx.check(raw_frame(0x7FF, bytes(8)), t)
+    messages = [r.getMessage() for r in caplog.records]
+    assert len(messages) == 2 and messages[1].endswith("count=3 suppressed=1")
 
 
 def test_checker_survives_a_decoder_error(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -187,6 +222,6 @@ def test_checker_survives_a_decoder_error(monkeypatch: pytest.MonkeyPatch) -> No
 
     monkeypatch.setattr(rx.codec, "_decode", boom)
     res = _bad(rx.check(frame(TQ), 2.0))
-    assert res.kind is FrameError.OUT_OF_RANGE and "broken decoder" in res.detail
+    assert res.kind is FrameError.OUT_OF_RANGE and res.detail == "decoder error: broken decoder"
     assert res.frame_id == TQ_ID and res.timestamp == 2.0
     assert rx.stats.bad[FrameError.OUT_OF_RANGE] == 1 and rx.stats.good == 0

@@ -10,12 +10,13 @@ counter, threshold, clamp, recovery, timeout reset, independence of messages.
 from __future__ import annotations
 
 import random
+from pathlib import Path
 
 import pytest
 from crccheck.crc import Crc8SaeJ1850
 from safety_support import CODEC, frame, resign
 
-from gateway.codec import BadFrame, Decoded, FrameError, RxChecker
+from gateway.codec import BadFrame, Codec, Decoded, FrameError, RxChecker
 from gateway.e2e import (
     COUNTER_MODULO,
     SCORE_LIMIT,
@@ -148,7 +149,7 @@ def test_rx_replay_is_caught() -> None:
     assert isinstance(rx.check(msg, 0.00), Decoded)
     res = rx.check(msg, 0.01)
     assert isinstance(res, BadFrame) and res.kind is FrameError.COUNTER_REPEATED
-    assert res.name == NAME and res.frame_id == msg.arbitration_id and "9" in res.detail
+    assert res.name == NAME and res.frame_id == msg.arbitration_id and res.detail == "counter 9"
     assert rx.counters[NAME].score == 1
 
 
@@ -176,7 +177,8 @@ def test_rx_score_invalidates_good_counters_until_it_falls() -> None:
         res = _rx(rx, c, t)
         if isinstance(res, Decoded):
             break
-        assert res.kind is FrameError.COUNTER_JUMPED and "counter score" in res.detail
+        assert res.kind is FrameError.COUNTER_JUMPED
+        assert res.detail == f"counter score {rx.counters[NAME].score}"
         refused += 1
     assert refused == SCORE_MAX - SCORE_LIMIT and rx.counters[NAME].score == SCORE_LIMIT - 1
 
@@ -227,3 +229,17 @@ def test_rx_counters_are_per_message() -> None:
     inv = frame("INV_Feedback", counter=3)
     assert isinstance(rx.check(inv, 0.0), Decoded)  # its own first counter
     assert isinstance(_rx(rx, 4, 0.01), Decoded)
+
+
+def test_rx_message_without_cycle_time_keeps_its_counter_supervision(tmp_path: Path) -> None:
+    """No cycle time means no timeout: the counter history is never reset by a gap."""
+    dbc = tmp_path / "event.dbc"
+    dbc.write_text('VERSION ""\nNS_ :\nBS_:\nBU_: A\nBO_ 100 Event: 2 A\n'
+                   ' SG_ CRC : 0|8@1+ (1,0) [0|255] "" A\n'
+                   ' SG_ AliveCounter : 8|4@1+ (1,0) [0|14] "" A\n')
+    codec = Codec(dbc)
+    assert codec.table.by_name["Event"].timeout_s == 0.0
+    rx = RxChecker(codec)
+    msg = codec.encode("Event", {}, counter=3)
+    assert isinstance(rx.check(msg, 0.0), Decoded)
+    assert _kind(rx.check(msg, 10.0)) is FrameError.COUNTER_REPEATED
