@@ -45,7 +45,7 @@ controller:
     q_terminal: 0.01      # terminal acceleration error
     r_du: 0.0003          # change of correction
     r_u: 1.0e-06          # correction
-    q_speed: 100.0        # speed lost against the reference speed
+    q_speed: 1000.0       # speed lost against the reference speed
     corr_max: 15.0        # never above safety.corr_max_nm
     delay_s: 0.13         # delay compensated: inverter 100 ms + frame transport + drivetrain take-up
     budget_ms: 5.0        # a slower solve is a failure: zero correction, warm start reset

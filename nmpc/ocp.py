@@ -64,7 +64,7 @@ class NmpcSettings:
     q_terminal: float = field(default=0.01, metadata=rng(0.0, 1e9))
     r_du: float = field(default=3e-4, metadata=rng(0.0, 1e9))
     r_u: float = field(default=1e-6, metadata=rng(0.0, 1e9))
-    q_speed: float = field(default=100.0, metadata=rng(0.0, 1e9))
+    q_speed: float = field(default=1000.0, metadata=rng(0.0, 1e9))
     corr_max: float = field(default=15.0, metadata=rng(0.0, 100.0))
     delay_s: float | None = field(default=None, metadata=rng(0.0, 1.0))
     loop_dt: float = field(default=0.01, metadata=rng(1e-3, 0.1))
