@@ -135,3 +135,20 @@ def test_window_counts_the_held_value_on_the_first_frame_and_after_a_gap() -> No
     cfg = SafetyConfig(window_max_delta_nm=10.0)
     assert _step(15.0, LimiterState(), cfg=cfg) == pytest.approx(10.0)
     assert _step(-15.0, LimiterState(((0.0, 5.0),)), cfg=cfg) == pytest.approx(-5.0)
+
+
+def test_from_zero_either_sign_grows_at_rate_up_even_when_rate_down_is_slower() -> None:
+    cfg = SafetyConfig(rate_up_nm_per_s=2000.0, rate_down_nm_per_s=500.0)  # 20 / 5 per frame
+    assert _step(12.0, _after(0.0), cfg=cfg) == 12.0
+    assert _step(-12.0, _after(0.0), cfg=cfg) == -12.0
+    assert _step(-12.0, _after(3.0), cfg=cfg) == pytest.approx(-2.0)  # 3 -> 0 -> -2 (down 5)
+    assert _step(12.0, _after(-3.0), cfg=cfg) == pytest.approx(2.0)
+
+
+def test_window_tolerates_1_ns_of_clock_jitter() -> None:
+    """An entry up to 1 ns short of window_s old counts as having left the window."""
+    cfg = SafetyConfig(rate_up_nm_per_s=1e5, rate_down_nm_per_s=1e5, window_max_delta_nm=10.0)
+    gone = LimiterState(((1.0 - (0.25 - 0.5e-9), -10.0), (0.99, 0.0)))
+    assert _step(10.0, gone, cfg=cfg) == 10.0
+    kept = LimiterState(((1.0 - (0.25 - 1.5e-9), -10.0), (0.99, 0.0)))
+    assert _step(10.0, kept, cfg=cfg) == pytest.approx(0.0)
