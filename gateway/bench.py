@@ -105,7 +105,7 @@ def bench_sim(cfg: GatewayConfig, scenario: str = "zebra-bump") -> dict[str, Any
             "gateway_ms_per_cycle": 1e3 * run.gateway_wall_s / max(len(run.records), 1)}
     out["realtime_factor"] = out["lockstep_nmpc"]["realtime_factor"]
     out["target_realtime_factor"] = 20.0
-    rtf_plant = plant.get("realtime_factor")
+    rtf_plant = plant.get("real_time_factor")
     if isinstance(rtf_plant, int | float) and rtf_plant > 0:
         out["ratio_lockstep_to_plant"] = out["realtime_factor"] / rtf_plant
     return out

@@ -50,10 +50,11 @@ class NmpcController:
 
     def pending(self, torque_request: float) -> np.ndarray:
         """Total torque commanded over the last pure delay, oldest first."""
-        n = self.solver.n_pending
-        hist = list(self._pending)
+        hist = self._pending
+        if len(hist) == hist.maxlen:
+            return np.fromiter(hist, dtype=float, count=len(hist))
         fill = hist[0] if hist else torque_request
-        return np.array([fill] * (n - len(hist)) + hist, dtype=float)
+        return np.array([fill] * (self.solver.n_pending - len(hist)) + list(hist), dtype=float)
 
     def step(self, est: Estimate, preview: np.ndarray, torque_request: float,
              prev_correction: float) -> ControlOutput:
