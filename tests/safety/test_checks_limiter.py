@@ -152,3 +152,8 @@ def test_window_tolerates_1_ns_of_clock_jitter() -> None:
     assert _step(10.0, gone, cfg=cfg) == 10.0
     kept = LimiterState(((1.0 - (0.25 - 1.5e-9), -10.0), (0.99, 0.0)))
     assert _step(10.0, kept, cfg=cfg) == pytest.approx(0.0)
+    # exactly 1 ns short is the first age counted as gone (now - t is exact here)
+    now, age = 0.375, 0.25 - 1e-9
+    assert now - (now - age) == age
+    edge = LimiterState(((now - age, -10.0), (now - DT, 0.0)))
+    assert _step(10.0, edge, now=now, cfg=cfg) == 10.0

@@ -38,6 +38,8 @@ def test_freshness_boundary_is_the_table_timeout() -> None:
     assert store.fresh(WS, 0.0) and store.fresh(WS, TIMEOUT)
     assert not store.fresh(WS, TIMEOUT + 1e-9)
     assert not store.fresh("SuspensionTravel", 0.0)
+    store.put(frame(WS), 10.0)  # the age counts, not the time
+    assert store.fresh(WS, 10.0 + TIMEOUT) and not store.fresh(WS, 10.0 + 2 * TIMEOUT)
 
 
 def test_bad_frame_flags_the_message_until_taken_and_keeps_the_last_good_value() -> None:
@@ -103,9 +105,13 @@ def test_listener_survives_errors(monkeypatch: pytest.MonkeyPatch,
 
     listener = RxListener(store, lambda: 0.0, bad_tap)
     listener.on_message_received(frame(WS))
-    assert listener.errors == 1 and "receive error" in caplog.text and "disk full" in caplog.text
+    listener.on_message_received(frame(WS))  # within the log interval: counted, not logged
+    assert listener.errors == 2
     slept: list[float] = []
     monkeypatch.setattr("gateway.store.time.sleep", slept.append)
     listener.on_error(can.CanOperationError("link down"))
-    assert listener.errors == 2 and "bus receive error" in caplog.text
+    assert listener.errors == 3
     assert slept and 0.0 < slept[0] <= 0.05
+    assert [(r.name, r.levelno, r.getMessage()) for r in caplog.records] == [
+        ("quadgw.rx", logging.WARNING, 'receive error error="disk full" count=1'),
+        ("quadgw.rx", logging.WARNING, 'bus receive error error="link down" count=3')]
