@@ -50,10 +50,11 @@ coverage: $(STAMP)
 mutation: $(STAMP)
 	rm -rf $(MUT_DIR) && mkdir -p $(MUT_DIR)
 	tar --exclude=__pycache__ -cf - pyproject.toml dbc gateway nmpc sim tests | tar -xf - -C $(MUT_DIR)
-	cd $(MUT_DIR) && { $(CURDIR)/$(VENV)/bin/mutmut run --paths-to-mutate $(SAFETY_SRC) \
+	cd $(MUT_DIR) && { $(abspath $(VENV))/bin/mutmut run --paths-to-mutate $(SAFETY_SRC) \
 	  --tests-dir tests/safety --simple-output --no-progress \
-	  --runner '$(CURDIR)/$(PY) -m pytest -x -q -p no:cacheprovider --hypothesis-profile=quadgw-mutation $(SAFETY_TESTS)'; \
-	  rc=$$?; $(CURDIR)/$(VENV)/bin/mutmut results; test $$((rc & 1)) -eq 0; }
+	  --runner '$(abspath $(PY)) -m pytest -x -q -p no:cacheprovider --hypothesis-profile=quadgw-mutation $(SAFETY_TESTS)'; \
+	  rc=$$?; $(abspath $(PY)) tests/safety/mutation_report.py .mutmut-cache $(abspath $(VENV))/bin/mutmut; \
+	  test $$((rc & 1)) -eq 0; }
 
 test: lint unit coverage vcan-test
 
