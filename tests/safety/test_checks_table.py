@@ -54,3 +54,16 @@ def test_timeout_periods_and_missing_cycle_time(tmp_path: Path) -> None:
     spec = MessageTable(db).by_id[101]
     assert spec.period_s == 0.0 and spec.timeout_s == 0.0
     assert not spec.protected  # a counter without a CRC is no protection
+
+
+def test_dbc_limits_lie_on_the_raw_grid() -> None:
+    """Every range limit is a whole number of steps from the offset, and the finest step is
+    1e-7: a decoded value outside a range is a whole step (>= 1e-7) beyond it, so the 1e-9
+    tolerance of the range check never decides anything (see MUTATION.md)."""
+    for m in DB.messages:
+        for s in m.signals:
+            assert s.scale >= 1e-7, (m.name, s.name)
+            for limit in (s.minimum, s.maximum):
+                assert limit is not None
+                steps = (limit - s.offset) / s.scale
+                assert abs(steps - round(steps)) < 1e-6, (m.name, s.name, limit)
