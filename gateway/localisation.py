@@ -6,7 +6,9 @@ estimated speed every cycle and pulled towards each GPS fix by a complementary-f
 A fix is first moved forward by the logger's latency. Localisation is valid only while
 the fix quality is good enough (solution type, satellites), the fix is fresh, lies close
 to the route (lateral offset) and agrees with the dead-reckoned station (innovation), and
-the preview ahead is covered by the map.
+the preview ahead is covered by the map. A fix that lies off the route near the
+dead-reckoned station is projected on the whole route before it is rejected, so that the
+localiser finds the vehicle again after a jump (a restarted run, a tow).
 """
 
 from __future__ import annotations
@@ -78,6 +80,10 @@ class Localiser:
             return
         east, north = self.route.from_latlon_min(fix.lat_min, fix.lon_min)
         s_fix, lateral = self.route.project(float(east), float(north), self.station)
+        if abs(lateral) > cfg.max_lateral_m and self.station is not None:
+            # lost (the vehicle moved far from the dead-reckoned station, e.g. a lap
+            # restart): search the whole route, re-acquire below through the innovation
+            s_fix, lateral = self.route.project(float(east), float(north))
         if abs(lateral) > cfg.max_lateral_m:
             self._reject(f"off route {lateral:.2f} m")
             return

@@ -177,13 +177,15 @@ class RouteMap:
         """Station of the nearest polyline point and signed lateral offset (left positive).
 
         With `near_station`, only segments within `window_m` of it are searched (the
-        localiser's cheap path); otherwise the whole polyline is.
+        localiser's cheap path; a `near_station` off either end of the route searches the
+        end segments); otherwise the whole polyline is.
         """
         lo, hi = 0, self.station.size - 1
         if near_station is not None:
-            lo = max(int(np.searchsorted(self.station, near_station - window_m)) - 1, 0)
-            hi = min(int(np.searchsorted(self.station, near_station + window_m)) + 1,
-                     self.station.size - 1)
+            last = self.station.size - 1
+            lo = min(max(int(np.searchsorted(self.station, near_station - window_m)) - 1, 0),
+                     last - 1)
+            hi = min(int(np.searchsorted(self.station, near_station + window_m)) + 1, last)
             hi = max(hi, lo + 1)
         e0, n0 = self.east[lo:hi], self.north[lo:hi]
         de, dn = self.east[lo + 1:hi + 1] - e0, self.north[lo + 1:hi + 1] - n0
