@@ -25,6 +25,7 @@ _SUBCOMMAND_MODULES = (
     "gateway.check_config",
     "gateway.tune",
     "gateway.sweep",
+    "gateway.paper_study",
 )
 
 

@@ -26,13 +26,18 @@ integrated by the gateway; `speed_offset` is how far the vehicle has fallen behi
 that the speed lost on a bump is given back. Decision variables: one
 piecewise-constant correction per control step, bounded by +-corr_max and by the motor
 limits on request plus correction (eq 38).
+
+Other prediction models. `params` is the quadricycle's `ModelParams`, or any object of the
+`PredictionModel` protocol (the paper's SUV models of `nmpc.suv`, eqs 28-33 / 5-27): the
+same grid, preview layout, cost and constraints, with that model's state size, dynamics,
+output (eq 35) and reference (eq 37), which may depend on the driver's request.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, Protocol, TypeAlias
 
 import casadi as ca
 import numpy as np
@@ -44,6 +49,31 @@ from nmpc.model import N_STATES, ModelParams, body_accel, drag, dynamics, rollin
 FloatArray = NDArray[np.float64]
 
 QP_SOLVERS = ("daqp", "qpoases", "osqp", "hpipm")
+
+
+class PredictionModel(Protocol):
+    """A prediction model other than the quadricycle's (see the module docstring)."""
+
+    @property
+    def n_states(self) -> int: ...
+    @property
+    def pure_delay(self) -> float: ...
+    @property
+    def torque_min(self) -> float: ...
+    @property
+    def torque_max(self) -> float: ...
+
+    def derivative(self, x: Any, cmd: Any, w: Any, tan_beta: Any, torque_request: Any) -> Any:
+        """dx/dt (CasADi) under the total motor command `cmd`."""
+
+    def accel(self, x: Any, torque_request: Any) -> Any:
+        """Output z of eq 35, the body's longitudinal acceleration."""
+
+    def reference(self, torque_request: Any, v: Any) -> Any:
+        """Eq 37: the flat-road acceleration of the driver's request."""
+
+
+Model: TypeAlias = "ModelParams | PredictionModel"
 
 
 @dataclass(frozen=True)
@@ -65,7 +95,7 @@ class NmpcSettings:
     r_du: float = field(default=3e-4, metadata=rng(0.0, 1e9))
     r_u: float = field(default=1e-6, metadata=rng(0.0, 1e9))
     q_speed: float = field(default=1000.0, metadata=rng(0.0, 1e9))
-    corr_max: float = field(default=15.0, metadata=rng(0.0, 100.0))
+    corr_max: float = field(default=15.0, metadata=rng(0.0, 2000.0))
     delay_s: float | None = field(default=None, metadata=rng(0.0, 1.0))
     loop_dt: float = field(default=0.01, metadata=rng(1e-3, 0.1))
     budget_ms: float = field(default=5.0, metadata=rng(1e-6, 1e4))
@@ -88,11 +118,11 @@ class NmpcSettings:
         if self.q_acc + self.q_terminal <= 0.0:
             raise ValueError("NmpcSettings: q_acc and q_terminal cannot both be zero")
 
-    def delay(self, params: ModelParams) -> float:
+    def delay(self, params: Model) -> float:
         """The pure delay the controller compensates (the vehicle's when not set)."""
         return params.pure_delay if self.delay_s is None else self.delay_s
 
-    def n_pending(self, params: ModelParams) -> int:
+    def n_pending(self, params: Model) -> int:
         """Commands in flight: the delay in loop periods."""
         n = round(self.delay(params) / self.loop_dt)
         if abs(n * self.loop_dt - self.delay(params)) > 1e-6:
@@ -120,7 +150,7 @@ class Grid:
         return np.concatenate(([0.0], np.cumsum(self.sub_h)))
 
 
-def make_grid(settings: NmpcSettings, params: ModelParams) -> Grid:
+def make_grid(settings: NmpcSettings, params: Model) -> Grid:
     """Substeps of the delay intervals then of the control steps."""
     n_pend = settings.n_pending(params)
     intervals = [settings.loop_dt] * n_pend + list(settings.steps)
@@ -148,14 +178,15 @@ class ParamLayout:
 
     n_nodes: int
     n_pending: int
+    n_states: int = N_STATES
 
     @property
     def x0(self) -> slice:
-        return slice(0, N_STATES)
+        return slice(0, self.n_states)
 
     @property
     def preview(self) -> slice:
-        return slice(N_STATES, N_STATES + 8 * self.n_nodes)
+        return slice(self.n_states, self.n_states + 8 * self.n_nodes)
 
     @property
     def pending(self) -> slice:
@@ -164,7 +195,7 @@ class ParamLayout:
 
     @property
     def torque_request(self) -> int:
-        return N_STATES + 8 * self.n_nodes + self.n_pending
+        return self.n_states + 8 * self.n_nodes + self.n_pending
 
     @property
     def prev_correction(self) -> int:
@@ -183,11 +214,14 @@ class ParamLayout:
         return self.torque_request + 8
 
 
-def _rk4(x: Any, cmd: Any, road0: Any, road1: Any, h: float, p: ModelParams) -> Any:
+def _rk4(x: Any, cmd: Any, road0: Any, road1: Any, h: float, p: Model,
+         t_req: Any = None) -> Any:
     mid = 0.5 * (road0 + road1)
 
     def f(xx: Any, rd: Any) -> Any:
-        return dynamics(xx, cmd, rd[0:4], rd[4:8], p)
+        if isinstance(p, ModelParams):
+            return dynamics(xx, cmd, rd[0:4], rd[4:8], p)
+        return p.derivative(xx, cmd, rd[0:4], rd[4:8], t_req)
 
     k1 = f(x, road0)
     k2 = f(x + 0.5 * h * k1, mid)
@@ -201,7 +235,7 @@ class Ocp:
     """Symbolic OCP: decision U, packed parameters P, residual and prediction."""
 
     grid: Grid
-    params: ModelParams
+    params: Model
     layout: ParamLayout
     u: ca.SX
     p: ca.SX
@@ -210,10 +244,12 @@ class Ocp:
     accel: ca.SX  # 1 x n_nodes
 
 
-def build_ocp(settings: NmpcSettings, params: ModelParams) -> Ocp:
+def build_ocp(settings: NmpcSettings, params: Model) -> Ocp:
     """Single-shooting residual of eq 34 as CasADi SX expressions."""
     grid = make_grid(settings, params)
-    layout = ParamLayout(grid.n_nodes, grid.n_pending)
+    quad = isinstance(params, ModelParams)
+    layout = (ParamLayout(grid.n_nodes, grid.n_pending) if isinstance(params, ModelParams)
+              else ParamLayout(grid.n_nodes, grid.n_pending, params.n_states))
     u = ca.SX.sym("u", grid.n_controls)
     p = ca.SX.sym("p", layout.size)
     x = p[layout.x0]
@@ -221,13 +257,20 @@ def build_ocp(settings: NmpcSettings, params: ModelParams) -> Ocp:
     pending = p[layout.pending]
     t_req = p[layout.torque_request]
     inputs = ca.vertcat(pending, t_req + u)
-    a_ref = (params.drive_force(t_req) - rolling_resistance(x[0], params)
-             - drag(x[0], params)) / params.mass_equivalent  # eq 37
+    if isinstance(params, ModelParams):
+        a_ref = (params.drive_force(t_req) - rolling_resistance(x[0], params)
+                 - drag(x[0], params)) / params.mass_equivalent  # eq 37
+    else:
+        a_ref = params.reference(t_req, x[0])
     states = [x]
     for j, h in enumerate(grid.sub_h):
-        x = _rk4(x, inputs[grid.sub_input[j]], road[:, j], road[:, j + 1], h, params)
+        x = _rk4(x, inputs[grid.sub_input[j]], road[:, j], road[:, j + 1], h, params,
+                 None if quad else t_req)
         states.append(x)
-    accel = [body_accel(s, params) for s in states]
+    if isinstance(params, ModelParams):
+        accel = [body_accel(s, params) for s in states]
+    else:
+        accel = [params.accel(s, t_req) for s in states]
     sq = ca.sqrt(p[layout.weights])  # q_acc, q_terminal, r_du, r_u, q_speed
     v_ref0 = states[0][0] + p[layout.speed_offset]
     times = grid.node_times
@@ -251,7 +294,7 @@ def weight_vector(settings: NmpcSettings) -> FloatArray:
                      settings.q_speed])
 
 
-def correction_bounds(torque_request: float, settings: NmpcSettings, params: ModelParams,
+def correction_bounds(torque_request: float, settings: NmpcSettings, params: Model,
                       ) -> tuple[float, float]:
     """Box of eq 38 intersected with +-corr_max; the correction box wins if they conflict."""
     c = settings.corr_max

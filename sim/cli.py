@@ -39,6 +39,12 @@ def add_subparser(subparsers: Any) -> None:
                         "speed, 0.5 at double speed (default: %(default)s)")
     p.add_argument("--plant-params", metavar="FILE",
                    help="plant parameter YAML (default: the shipped sim/plant_default.yaml)")
+    p.add_argument("--preset", metavar="NAME",
+                   help="shipped plant preset instead of --plant-params: quadricycle (the "
+                        "default file), or the paper's SUV layouts suv-in-wheel, "
+                        "suv-4-on-board, suv-2-on-board (Table 1), which the bus plant does "
+                        "not drive (one rear motor on the bus): they run in `quadgw study "
+                        "paper-step`")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default: 0)")
     p.add_argument("--duration", type=float, metavar="SECONDS",
                    help="simulated seconds to run (default: the scenario's duration; "
@@ -59,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
 
     from gateway import log
     from gateway.schema import ConfigError
-    from sim.params import load_params
+    from sim.params import load_params, load_preset
     from sim.realtime import run_realtime
     from sim.scenario import load_scenario
 
@@ -68,7 +74,13 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--time-scale", "", "a positive number", args.time_scale)
     if args.duration is not None and not args.duration > 0.0:
         raise ConfigError("--duration", "", "a positive number of seconds", args.duration)
-    params = load_params(args.plant_params)
+    if args.preset is not None and args.plant_params is not None:
+        raise ConfigError("--preset", "", "either --preset or --plant-params, not both")
+    params = load_preset(args.preset) if args.preset else load_params(args.plant_params)
+    if params.drivetrain.layout != "rear-central":
+        raise ConfigError(args.preset or args.plant_params, "drivetrain.layout",
+                          "'rear-central' for the CAN plant (SUV layouts run offline in "
+                          "`quadgw study paper-step`)", params.drivetrain.layout)
     scenario = load_scenario(args.scenario)
     if args.write_route:
         scenario.route.save(args.write_route)

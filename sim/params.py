@@ -14,6 +14,9 @@ from pathlib import Path
 from gateway.schema import ConfigError, load_dataclass, read_yaml, rng
 
 DEFAULT_PARAMS = Path(__file__).with_name("plant_default.yaml")
+PRESET_DIR = Path(__file__).with_name("presets")
+DEFAULT_PRESET = "quadricycle"
+LAYOUTS = ("rear-central", "in-wheel", "4-on-board", "2-on-board")
 
 _POS = rng(1e-9, None)
 _NONNEG = rng(0.0, None)
@@ -110,8 +113,8 @@ class DrivetrainParams:
     motor_inertia_kgm2: float = field(metadata=rng(1e-4, 10.0))
     gear_ratio: float = field(metadata=rng(1.0, 30.0))
     efficiency: float = field(metadata=rng(0.5, 1.0))
-    torque_min_nm: float = field(metadata=rng(-500.0, 0.0))
-    torque_max_nm: float = field(metadata=rng(0.0, 500.0))
+    torque_min_nm: float = field(metadata=rng(-2000.0, 0.0))
+    torque_max_nm: float = field(metadata=rng(0.0, 2000.0))
     gear_case_inertia_kgm2: float = field(metadata=_NONNEG)
     side_gear_inertia_kgm2: float = field(metadata=_NONNEG)
     planet_inertia_kgm2: float = field(metadata=_NONNEG)
@@ -122,6 +125,11 @@ class DrivetrainParams:
     halfshaft_damping_nms_rad: float = field(metadata=_NONNEG)
     backlash_total_deg: float = field(metadata=rng(0.0, 20.0))
     backlash_shape_per_rad: float = field(metadata=rng(1.0, 1e6))
+    # Which plant integrates these parameters: the quadricycle's rear drive with one
+    # central motor (sim/vehicle.py, the CAN plant), or one of the paper's 4WD SUV
+    # layouts of Table 1 (sim/suv.py, offline studies only; `torque_*_nm`, the gear and
+    # the motor inertia are then per motor).
+    layout: str = field(default="rear-central", metadata={"choices": LAYOUTS})
 
 
 @dataclass(frozen=True)
@@ -252,6 +260,29 @@ def load_params(path: str | Path | None = None) -> PlantParams:
     params = load_dataclass(PlantParams, read_yaml(src), src)
     _check(params, src)
     return params
+
+
+def list_presets() -> list[str]:
+    """Names of the shipped plant presets (`quadricycle` is sim/plant_default.yaml)."""
+    return [DEFAULT_PRESET, *sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))]
+
+
+def preset_path(name: str) -> Path:
+    """The parameter file of a shipped preset; ConfigError for an unknown name."""
+    if name == DEFAULT_PRESET:
+        return DEFAULT_PARAMS
+    path = PRESET_DIR / f"{name}.yaml"
+    if not path.exists():
+        raise ConfigError("--preset", "", "one of " + ", ".join(list_presets()), name)
+    return path
+
+
+def load_preset(name_or_path: str | Path) -> PlantParams:
+    """A shipped preset by name (see `list_presets`) or a parameter file by path."""
+    path = Path(name_or_path)
+    if path.suffix or path.exists():
+        return load_params(path)
+    return load_params(preset_path(str(name_or_path)))
 
 
 def _check(p: PlantParams, src: str) -> None:

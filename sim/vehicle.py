@@ -354,6 +354,9 @@ class Vehicle:
 
     def __init__(self, params: PlantParams, road: EffectiveRoad, state: FloatArray,
                  cache_dir: Path | None = None) -> None:
+        if params.drivetrain.layout != "rear-central":
+            raise ValueError(f"sim.vehicle drives the rear-central layout, not "
+                             f"{params.drivetrain.layout!r} (see sim.suv)")
         self.params = params
         self.road = road
         self.consts = constants(params)

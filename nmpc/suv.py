@@ -1,0 +1,264 @@
+"""Prediction models of the paper's SUV (Stano et al. 2024, Sections 3.2-3.5) for the RTI NMPC.
+
+One model per corner for 'In-wheel' and '4 on-board' (eqs 28-33, state eqs 39-40), one
+per axle for '2 on-board' (eqs 5-27, state eq 41), as in the paper's distributed control
+(Fig. 1). Each model has the corner (or the axle's two corners, taken equal: the study's
+road is symmetric) in detail and the rest of the vehicle as the apparent mass of eqs 16 /
+30, driven by the other corners' requested torques (eqs 12 / 29, parameters of eqs 42-43).
+
+States (SI): v, z_b, z_b', dx = x_u - x_b, dx', z_u, z_u', [omega_s, twist], T_m, where
+z_b is the body height at the axle and, on board, omega_s the gear output (or differential
+case) speed and twist = theta_s - theta_u. Deliberate simplifications, against eqs 5-33:
+no tyre slip (the wheel spin inertia J_u,y rides on the hub, eq 18 folded into eq 17:
+the slip dynamics would be stiff at the 1-3 ms steps of the real-time settings); linear
+suspension (eq 7 linearised at zero speed) and tyre; positions x_b, x_u, theta_u left out
+(only their differences act); eq 8's load transfer with no anti-properties (eq 9 = 0).
+Half-shaft: eqs 19-22 with their own shape factor a_d (the paper's accuracy/stiffness
+trade-off). Motor: eq 27. Output eq 35, reference eq 37 for the whole vehicle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, cast
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from nmpc.ocp import NmpcSettings
+from nmpc.solver import RtiController, _Failure
+from sim import suv as plant_suv
+from sim import vehicle as veh
+from sim.params import PlantParams
+
+FloatArray = NDArray[np.float64]
+IX_V, IX_ZB, IX_ZB_DOT, IX_DX, IX_DX_DOT, IX_ZU, IX_ZU_DOT = range(7)
+
+
+@dataclass(frozen=True)
+class SuvModel:
+    """One corner (`corners` 1) or one axle (`corners` 2) of the SUV; `axle` 0 front, 1 rear."""
+
+    layout: str
+    axle: int
+    corners: int
+    m_b: float  # sprung mass
+    m_tot: float
+    m_u: float  # per corner
+    j_u: float  # wheel spin inertia per corner (with the in-wheel rotor)
+    radius: float
+    a: float
+    b: float
+    h_g: float
+    k_z: float
+    c_z: float
+    k_x: float
+    c_x: float
+    k_r: float
+    c_r: float
+    k_t: float
+    c_t: float
+    gain: float  # i_t eta_t (1 in the wheel)
+    j_drive: float  # gear output (4 on-board) or differential case (2 on-board) inertia
+    k_hs: float
+    c_hs: float
+    alpha: float
+    shape: float
+    tau: float
+    torque_min: float
+    torque_max: float
+    cda_rho: float  # 1/2 rho C_d A
+    f0: float
+    f2: float
+    g: float
+    m_equiv: float  # eq 37 denominator
+    pure_delay: float = 0.0
+
+    @classmethod
+    def from_plant(cls, p: PlantParams, axle: int, shape: float | None = None) -> SuvModel:
+        """The model of `axle` with the plant preset's numbers (mismatch = structure only)."""
+        c, dr = veh.constants(p), plant_suv.drive_constants(p)
+        d, s, t, r = p.drivetrain, p.suspension, p.tyre, p.resistance
+        layout = plant_suv.layout_of(p).name
+        k = 2 * axle
+        ax = s.front if axle == 0 else s.rear
+        dmp = ax.damper
+        c_z = dmp.b1 * dmp.c1 / (1 + dmp.d1**2) + dmp.b2 * dmp.c2 / (1 + dmp.d2**2)
+        return cls(
+            layout=layout, axle=axle, corners=2 if layout == "2-on-board" else 1,
+            m_b=p.sprung_kg, m_tot=p.mass.total_kg, m_u=float(c.m_u[k]), j_u=float(c.j_w[k]),
+            radius=float(c.radius[k]), a=p.geometry.cg_to_front_m, b=p.geometry.cg_to_rear_m,
+            h_g=p.mass.cg_height_m, k_z=float(c.k_z[k]), c_z=c_z, k_x=float(c.k_x[k]),
+            c_x=float(c.c_x[k]), k_r=float(c.k_r[k]), c_r=t.radial_damping_ns_m,
+            k_t=t.tangential_stiffness_n_m, c_t=t.tangential_damping_ns_m,
+            gain=1.0 if layout == "in-wheel" else d.gear_ratio * d.efficiency,
+            j_drive=dr.j_out if layout == "4-on-board" else dr.j_eq1,
+            k_hs=d.halfshaft_stiffness_nm_rad, c_hs=d.halfshaft_damping_nms_rad,
+            alpha=p.backlash_half_rad, shape=shape or d.backlash_shape_per_rad,
+            tau=p.inverter.lag_s, torque_min=d.torque_min_nm, torque_max=d.torque_max_nm,
+            cda_rho=0.5 * r.air_density_kg_m3 * r.cda_m2, f0=r.rolling_f0,
+            f2=r.rolling_f2_s2_m2, g=r.gravity_m_s2, m_equiv=plant_suv.equivalent_mass(p),
+            pure_delay=p.inverter.delay_s)
+
+    @property
+    def on_board(self) -> bool:
+        return self.layout != "in-wheel"
+
+    @property
+    def n_states(self) -> int:
+        return 10 if self.on_board else 8
+
+    @property
+    def ix_tm(self) -> int:
+        return self.n_states - 1
+
+    @property
+    def wheel_gain(self) -> float:
+        """Wheel torque per N m at each corner (the axle's motor splits over two)."""
+        return self.gain / self.corners
+
+    @property
+    def fz0(self) -> float:
+        """Static load of one corner of this axle."""
+        share = self.b if self.axle == 0 else self.a
+        return 0.5 * self.m_tot * self.g * share / (self.a + self.b)
+
+    @property
+    def j_side(self) -> float:
+        """Drivetrain inertia each corner's spin carries (eq 30's other corners, plus rotors)."""
+        return self.j_drive / self.corners if self.on_board else 0.0
+
+    def _body_force(self, x: Any, t_req: Any) -> tuple[Any, Any]:
+        """Eq 12 / 29 numerator and eq 16 / 30 apparent mass."""
+        v, n, others = x[IX_V], self.corners, 4 - self.corners
+        f_bush = self.k_x * x[IX_DX] + self.c_x * x[IX_DX_DOT]                     # eq 13
+        f_roll = (self.f0 + self.f2 * v * v) * (self.m_tot * self.g - n * self.fz0)  # eq 15
+        drive = others * self.wheel_gain * t_req / self.radius
+        m_app = self.m_b + others * (self.m_u + (self.j_u + self.j_side) / self.radius**2)
+        return n * f_bush + drive - self.cda_rho * v * v - f_roll, m_app        # eq 14
+
+    def accel(self, x: Any, torque_request: Any) -> Any:
+        """Eq 35: the sprung mass's longitudinal acceleration (eq 12 / 29)."""
+        force, m_app = self._body_force(x, torque_request)
+        return force / m_app
+
+    def reference(self, torque_request: Any, v: Any) -> Any:
+        """Eq 37 for the whole vehicle (all four corners at the request)."""
+        resist = (self.f0 + self.f2 * v * v) * self.m_tot * self.g + self.cda_rho * v * v
+        return (4 * self.wheel_gain * torque_request / self.radius - resist) / self.m_equiv
+
+    def halfshaft(self, twist: Any, rate: Any) -> Any:
+        """Eqs 19-22 (tanh form, dead band +-alpha, as the plant)."""
+        f1 = 0.5 * (1.0 + ca.tanh(self.shape * (twist - self.alpha)))
+        f2 = 0.5 * (1.0 + ca.tanh(-self.shape * (twist + self.alpha)))
+        return (self.k_hs * (twist - self.alpha) * f1 + self.k_hs * (twist + self.alpha) * f2
+                + self.c_hs * rate * (f1 + f2))
+
+    def derivative(self, x: Any, cmd: Any, w: Any, tan_beta: Any, torque_request: Any) -> Any:
+        """dx/dt: eqs 5/28 (heave), 10-11, 12/29, 13, 17 + 18, 19-22, 23-25/32, 27 or 33."""
+        k = 2 * self.axle
+        wk, tb = w[k], tan_beta[k]
+        v, zb, zb_d = x[IX_V], x[IX_ZB], x[IX_ZB_DOT]
+        dx_d, zu, zu_d, t_m = x[IX_DX_DOT], x[IX_ZU], x[IX_ZU_DOT], x[self.ix_tm]
+        vxu = v + dx_d
+        accel = self.accel(x, torque_request)
+        f_up = self.k_z * (zu - zb) + self.c_z * (zu_d - zb_d)                     # eqs 6-7
+        defl, defl_d = wk - zu, tb * vxu - zu_d
+        cos_b = 1.0 / ca.sqrt(1.0 + tb * tb)
+        f_struct = ((self.fz0 + self.k_r * defl + self.c_r * defl_d) * cos_b
+                    - (self.k_t * defl + self.c_t * defl_d) * tb * cos_b)            # eq 11
+        f_bush = self.k_x * x[IX_DX] + self.c_x * dx_d
+        if self.on_board:
+            om_s, twist = x[7], x[8]
+            t_wheel = self.halfshaft(twist, om_s - vxu / self.radius)
+            dom = (self.gain * t_m - self.corners * t_wheel) / self.j_drive          # eqs 24/32
+            extra = [dom, om_s - vxu / self.radius]
+        else:
+            t_wheel, extra = t_m, []                                                  # eq 33
+        f_roll = (self.f0 + self.f2 * v * v) * f_struct
+        m_hub = self.m_u + self.j_u / self.radius**2
+        hub_acc = (t_wheel / self.radius - f_roll - f_struct * tb - f_bush) / m_hub  # 17 + 18
+        m_share = 0.5 * self.m_b * (self.b if self.axle == 0 else self.a) / (self.a + self.b)
+        sign = 1.0 if self.axle == 0 else -1.0
+        f_transfer = sign * 0.5 * self.m_tot * accel * self.h_g / (self.a + self.b)  # eq 8
+        zb_dd = (f_up + f_transfer) / m_share                                         # eq 28
+        zu_dd = (f_struct - self.fz0 - f_up) / self.m_u                               # eq 10
+        t_m_dot = (cmd - t_m) / self.tau                                              # eq 27
+        return ca.vertcat(accel, zb_d, zb_dd, dx_d, hub_acc - accel, zu_d, zu_dd, *extra,
+                          t_m_dot)
+
+    def state_from_plant(self, xp: FloatArray, plant: PlantParams) -> FloatArray:
+        """This model's state from the plant's true state (state feedback, no estimator)."""
+        c = veh.constants(plant)
+        k = 2 * self.axle
+        out = np.zeros(self.n_states)
+        lx = float(c.lx[k])
+        out[IX_V] = xp[veh.VXB]
+        out[IX_ZB] = xp[veh.ZB] + lx * xp[veh.PITCH]
+        out[IX_ZB_DOT] = xp[veh.VZB] + lx * xp[veh.WPITCH]
+        out[IX_DX] = xp[veh.XR + k]
+        out[IX_DX_DOT] = xp[veh.VXU + k] - xp[veh.VXB]
+        out[IX_ZU], out[IX_ZU_DOT] = xp[veh.ZU + k], xp[veh.VZU + k]
+        lay = plant_suv.layout_of(plant)
+        base = plant_suv.BASE
+        om_s = twist = 0.0
+        if lay.name == "4-on-board":
+            om_s, twist = xp[base + k], xp[base + 4 + k]
+        elif lay.name == "2-on-board":
+            om_s, twist = xp[base + 5 * self.axle], xp[base + 5 * self.axle + 2]
+        if self.on_board:  # keep the twist rate of the plant (the model has no slip)
+            wheel = xp[veh.OMEGA + k] if self.corners == 1 else 0.5 * (
+                xp[veh.OMEGA + k] + xp[veh.OMEGA + k + 1])
+            out[7] = out[IX_V] + out[IX_DX_DOT]
+            out[7] = out[7] / self.radius + (om_s - wheel)
+            out[8] = twist
+        out[self.ix_tm] = xp[lay.tm[lay.motor_of_corner[k]]]
+        return out
+
+    def steady(self, v: float, torque: float) -> FloatArray:
+        """A rest state at speed `v` (vertical states at zero, torque applied)."""
+        x = np.zeros(self.n_states)
+        x[IX_V] = v
+        if self.on_board:
+            x[7] = v / self.radius
+        x[self.ix_tm] = torque
+        return x
+
+
+class SuvController(RtiController):
+    """The RTI NMPC of `nmpc.solver` on an SUV prediction model (eq 34, box of eq 38)."""
+
+    def __init__(self, settings: NmpcSettings, model: SuvModel) -> None:
+        self.model = model
+        super().__init__(settings, cast(Any, model))
+
+    def _warm_up(self) -> None:
+        self._budget_ms = math.inf
+        self.solve(self.model.steady(10.0, 0.0), np.zeros(self.preview_shape),
+                   np.zeros(self.n_pending), 0.0, 0.0)
+        self._budget_ms = self.settings.budget_ms
+        self.reset()
+        self.failures.clear()
+        self._last_log.clear()
+
+    def _pack(self, out: FloatArray, x0: ArrayLike, preview: ArrayLike, pending: ArrayLike,
+              torque_request: float, prev_correction: float,
+              speed_offset: float = 0.0) -> None:
+        x = np.asarray(x0, dtype=np.float64)
+        if x.shape != (self.model.n_states,):
+            raise _Failure("bad_shape", f"x0 {x.shape}")
+        lay = self.ocp.layout
+        road = np.asarray(preview, dtype=np.float64)
+        if road.shape != self.preview_shape:
+            raise _Failure("bad_shape", f"preview {road.shape}")
+        out[lay.x0] = x
+        out[lay.preview] = road.ravel()
+        out[lay.pending] = np.asarray(pending, dtype=np.float64)
+        out[lay.torque_request] = torque_request
+        out[lay.prev_correction] = prev_correction
+        out[lay.weights] = self._weights
+        out[lay.speed_offset] = speed_offset
+        if not np.isfinite(out).all():
+            raise _Failure("nan_input")

@@ -1,0 +1,330 @@
+"""The paper's four-wheel-drive SUV plant in its three layouts (Stano et al. 2024, Table 1).
+
+Body and corners are those of `sim.vehicle` (same states 0-33, conventions and deliberate
+differences: eqs 5-18 with the relaxed Magic-Formula slip, the enveloped road, no roll);
+both axles are driven, with the 50:50 torque split of Section 2.1, by one of the layouts
+of Section 2.2 / Fig. 2 (`drivetrain.layout` in the preset):
+
+* ``in-wheel`` (eq 33): a motor in each wheel, torque lag eq 27 straight on the wheel;
+  Table 1's J_u,y and m_u already contain the rotor and the motor mass (1.60 = 1.39 +
+  0.21 kg m^2, 65 = 30 + 35 kg). States 34-37: motor torque FL, FR, RL, RR.
+* ``4-on-board`` (eq 32): a motor per corner on the body, gear i_t, one compliant
+  half-shaft with the smooth backlash of eqs 19-22 per corner. States 34-37 gear output
+  speed, 38-41 twist (output minus wheel angle), 42-45 motor torque.
+* ``2-on-board`` (eqs 19-27): a motor per axle, gear i_t, open differential (eqs 23-26),
+  two half-shafts. States 34 + 5 j .. 38 + 5 j for axle j (front 0, rear 1): case speed,
+  side-gear speed difference, twist left, twist right, motor torque.
+
+Torques, gear and motor inertia in the preset are per motor. The drive reaction (half-
+shaft torque, or the in-wheel stator torque through the suspension links) acts on the
+body's pitch. No pure delay: the paper's simulations neglect it (Section 4.1). Used by
+the offline paper study only; the CAN plant (`sim.node`) is the quadricycle's.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from gateway.casadi_build import compiled
+from sim import vehicle as veh
+from sim.params import PlantParams
+from sim.road import EffectiveRoad
+
+FloatArray = NDArray[np.float64]
+SUV_LAYOUTS = ("in-wheel", "4-on-board", "2-on-board")
+BASE = 34  # first drivetrain state (after the body and the four corners of sim.vehicle)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """State indices of one drivetrain layout."""
+
+    name: str
+    n_states: int
+    n_motors: int
+    motor_of_corner: tuple[int, int, int, int]  # which motor drives each corner
+    tm: tuple[int, ...]  # motor torque state per motor
+
+
+def layout_of(p: PlantParams) -> Layout:
+    """The state layout of `p.drivetrain.layout` (ValueError for the quadricycle's)."""
+    name = p.drivetrain.layout
+    if name == "in-wheel":
+        return Layout(name, BASE + 4, 4, (0, 1, 2, 3), tuple(range(BASE, BASE + 4)))
+    if name == "4-on-board":
+        return Layout(name, BASE + 12, 4, (0, 1, 2, 3), tuple(range(BASE + 8, BASE + 12)))
+    if name == "2-on-board":
+        return Layout(name, BASE + 10, 2, (0, 0, 1, 1), (BASE + 4, BASE + 9))
+    raise ValueError(f"sim.suv: layout {name!r} is not an SUV layout {SUV_LAYOUTS}")
+
+
+@dataclass(frozen=True)
+class Drive:
+    """Drivetrain inertias: `j_out` at the gear output (4-on-board), eq 26 per axle."""
+
+    j_out: float
+    j_eq1: float
+    j_eq2: float
+    d_j: float
+    wheel_side: float  # rotating inertia reflected to each wheel's spin [kg m^2]
+
+
+def drive_constants(p: PlantParams) -> Drive:
+    """Gear-output inertia (eq 32's J_eq) and the eq 26 inertias of one differential."""
+    d = p.drivetrain
+    j_out = d.motor_inertia_kgm2 * d.gear_ratio**2 + d.gear_case_inertia_kgm2
+    j_hs = d.halfshaft_inertia_left_kgm2 + d.halfshaft_inertia_right_kgm2
+    j_eq1 = j_out + 2.0 * d.side_gear_inertia_kgm2 + j_hs / 2.0
+    j_eq2 = d.side_gear_inertia_kgm2 + j_hs / 4.0 + d.planet_ratio**2 * d.planet_inertia_kgm2
+    side = {"in-wheel": 0.0, "4-on-board": j_out, "2-on-board": j_eq1 / 2.0}[d.layout]
+    return Drive(j_out, j_eq1, j_eq2,
+                 d.halfshaft_inertia_right_kgm2 - d.halfshaft_inertia_left_kgm2, side)
+
+
+def equivalent_mass(p: PlantParams) -> float:
+    """Denominator of eq 37: mass plus every rotating inertia reflected to the road."""
+    c, dr = veh.constants(p), drive_constants(p)
+    return float(p.mass.total_kg + np.sum((c.j_w + dr.wheel_side) / c.radius**2))
+
+
+def wheel_torque_gain(p: PlantParams) -> float:
+    """Wheel torque per N m of motor torque at each driven corner (i_t eta_t, split)."""
+    d = p.drivetrain
+    return {"in-wheel": 1.0, "4-on-board": d.gear_ratio * d.efficiency,
+            "2-on-board": 0.5 * d.gear_ratio * d.efficiency}[d.layout]
+
+
+def reference_accel(p: PlantParams, torque_nm: float, speed: FloatArray | float) -> FloatArray:
+    """Eq 37: flat-road acceleration with every motor at `torque_nm` (radii taken equal)."""
+    layout_of(p)
+    force = float(np.sum(wheel_torque_gain(p) * torque_nm / veh.constants(p).radius))
+    out: FloatArray = (force - veh.resistance_force(p, speed)) / equivalent_mass(p)
+    return out
+
+
+def build_ode(p: PlantParams) -> ca.Function:
+    """dx/dt = f(x, u), u = [motor commands, w[4], tan_beta[4]]; also the accelerations."""
+    lay = layout_of(p)
+    c, dr = veh.constants(p), drive_constants(p)
+    x = ca.SX.sym("x", lay.n_states)
+    u = ca.SX.sym("u", lay.n_motors + 8)
+    cmd, w, tb = u[:lay.n_motors], u[lay.n_motors:lay.n_motors + 4], u[lay.n_motors + 4:]
+    t, r, d = p.tyre, p.resistance, p.drivetrain
+    vxb, vzb, pitch, wpitch = x[veh.VXB], x[veh.VZB], x[veh.PITCH], x[veh.WPITCH]
+    dx = [ca.SX(0)] * lay.n_states
+    gain = d.gear_ratio * d.efficiency
+    wheel_t: list[Any] = []  # drive torque on each wheel (eqs 19-22 or eq 33)
+    if lay.name == "in-wheel":
+        wheel_t = [x[lay.tm[k]] for k in range(4)]
+    elif lay.name == "4-on-board":
+        for k in range(4):
+            om_s, tw, tm = BASE + k, BASE + 4 + k, lay.tm[k]
+            rate = x[om_s] - x[veh.OMEGA + k]
+            dx[tw] = rate
+            t_shaft = veh.halfshaft_torque(x[tw], rate, p)
+            dx[om_s] = (gain * x[tm] - t_shaft) / dr.j_out                         # eq 32
+            wheel_t.append(t_shaft)
+    else:
+        j1, j2, dj = dr.j_eq1, dr.j_eq2, dr.d_j
+        den = 8.0 * j1 * j2 - dj * dj
+        for ax in range(2):
+            om_df, dom, tw_l, tw_r, tm = (BASE + 5 * ax + i for i in range(5))
+            sides = [x[om_df] - 0.5 * x[dom], x[om_df] + 0.5 * x[dom]]              # eq 23
+            t_hs = []
+            for s, tw_i in enumerate((tw_l, tw_r)):
+                rate = sides[s] - x[veh.OMEGA + 2 * ax + s]
+                dx[tw_i] = rate
+                t_hs.append(veh.halfshaft_torque(x[tw_i], rate, p))                 # eqs 19-22
+            tl, tr = t_hs
+            t_case = gain * x[tm]
+            dx[om_df] = (4 * j2 * t_case - 4 * j2 * (tl + tr) + dj * tr - dj * tl) * 2.0 / den
+            dx[dom] = (-2 * j1 * tr + 2 * j1 * tl - dj * t_case + dj * (tl + tr)) * 4.0 / den
+            wheel_t += t_hs                                                          # eqs 24-25
+    for m in range(lay.n_motors):
+        dx[lay.tm[m]] = (cmd[m] - x[lay.tm[m]]) / p.inverter.lag_s                  # eq 27
+    fz0s = [float(0.5 * (f + math.hypot(f, t.contact_smoothing_n))) for f in c.fz0]
+    f_roll = r.rolling_f0 + r.rolling_f2_s2_m2 * vxb * vxb
+    sum_bush = sum_up = moment = ca.SX(0)
+    for k in range(4):
+        lx, rad = float(c.lx[k]), float(c.radius[k])
+        a1, b1, c1, d1, b2, c2, d2 = (float(v) for v in c.damper[:, k])
+        zu, vzu, vxu = x[veh.ZU + k], x[veh.VZU + k], x[veh.VXU + k]
+        v_ext = -(vzu - (vzb + lx * wpitch))
+        f_damp = a1 + b1 * ca.atan(c1 * v_ext + d1) + b2 * ca.atan(c2 * v_ext + d2)  # eq 7
+        f_up = c.k_z[k] * (zu - x[veh.ZB] - lx * pitch) - f_damp                    # eq 6
+        f_bush = c.k_x[k] * x[veh.XR + k] + c.c_x[k] * (vxu - vxb)                  # eq 13
+        f_ap = float(c.tan_anti[k]) * f_bush                                        # eq 9
+        defl, defl_rate = w[k] - zu, tb[k] * vxu - vzu
+        f_r = veh.smooth_pos(c.fz0[k] + c.k_r[k] * defl + t.radial_damping_ns_m * defl_rate,
+                             t.contact_smoothing_n)                                  # eq 11
+        f_t = t.tangential_stiffness_n_m * defl + t.tangential_damping_ns_m * defl_rate
+        cosb = 1.0 / ca.sqrt(1.0 + tb[k] * tb[k])
+        sinb = tb[k] * cosb
+        f_x = veh.magic_formula(x[veh.SLIP + k] / t.relaxation_length_m, f_r, p)
+        f_struct = f_r * cosb - f_t * sinb
+        dx[veh.XR + k] = vxu - vxb
+        dx[veh.VXU + k] = (-f_struct * tb[k] + f_x * cosb - f_bush) / c.m_u[k]      # eq 17
+        dx[veh.ZU + k] = vzu
+        dx[veh.VZU + k] = (f_struct + f_x * sinb - fz0s[k] - f_up - f_ap) / c.m_u[k]  # eq 10
+        om = x[veh.OMEGA + k]
+        m_roll = f_roll * f_r * rad * ca.tanh(om * rad / r.rolling_speed_eps_m_s)
+        dx[veh.OMEGA + k] = (wheel_t[k] - f_x * rad - m_roll) / c.j_w[k]            # eq 18
+        v_relax = ca.sqrt(vxu * vxu + t.low_speed_m_s**2)
+        dx[veh.SLIP + k] = (om * rad - vxu) - v_relax * x[veh.SLIP + k] / t.relaxation_length_m
+        dx[veh.ANGLE + k] = om
+        sum_bush += f_bush
+        sum_up += f_up + f_ap
+        moment += lx * (f_up + f_ap) + (p.mass.cg_height_m - rad) * f_bush + wheel_t[k]
+    f_drag = 0.5 * r.air_density_kg_m3 * r.cda_m2 * vxb * ca.fabs(vxb)               # eq 14
+    axb = (sum_bush - f_drag) / p.sprung_kg                                            # eq 12
+    azb = sum_up / p.sprung_kg                                                         # eq 5
+    dx[veh.XB], dx[veh.VXB], dx[veh.ZB], dx[veh.VZB] = vxb, axb, vzb, azb
+    dx[veh.PITCH], dx[veh.WPITCH] = wpitch, moment / p.mass.pitch_inertia_kgm2
+    return ca.Function("quadgw_suv_ode", [x, u], [ca.vertcat(*dx), ca.vertcat(axb, azb)],
+                       ["x", "u"], ["xdot", "acc"])
+
+
+def build_step(p: PlantParams) -> ca.Function:
+    """(x0, cmd[n_motors x N], road[8 x 2N+1]) -> (X after each substep, acc at the end)."""
+    lay = layout_of(p)
+    ode = build_ode(p)
+    n, nm = p.integration.substeps, lay.n_motors
+    h = p.integration.step_s / n
+    x = ca.SX.sym("x", lay.n_states)
+    q = ca.SX.sym("q", nm + 24)
+    cmd = q[:nm]
+    road = [q[nm + 8 * i:nm + 8 * (i + 1)] for i in range(3)]
+    k1 = ode(x, ca.vertcat(cmd, road[0]))[0]
+    k2 = ode(x + 0.5 * h * k1, ca.vertcat(cmd, road[1]))[0]
+    k3 = ode(x + 0.5 * h * k2, ca.vertcat(cmd, road[1]))[0]
+    k4 = ode(x + h * k3, ca.vertcat(cmd, road[2]))[0]
+    rk4 = ca.Function("quadgw_suv_rk4", [x, q], [x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    acc = rk4.mapaccum("quadgw_suv_substeps", n)
+    x0 = ca.MX.sym("x0", lay.n_states)
+    cmds = ca.MX.sym("cmd", nm, n)
+    rd = ca.MX.sym("road", 8, 2 * n + 1)
+    cols = [ca.vertcat(cmds[:, k], rd[:, 2 * k], rd[:, 2 * k + 1], rd[:, 2 * k + 2])
+            for k in range(n)]
+    traj = acc(x0, ca.horzcat(*cols))
+    _, a_end = ode(traj[:, n - 1], ca.vertcat(cmds[:, n - 1], rd[:, 2 * n]))
+    return ca.Function("quadgw_suv_step", [x0, cmds, rd], [traj, a_end],
+                       ["x0", "cmd", "road"], ["X", "acc"])
+
+
+def initial_state(p: PlantParams, station_m: float, speed_m_s: float,
+                  torque_nm: float) -> FloatArray:
+    """Quasi-static state at `speed_m_s` with every motor at `torque_nm` on a flat road.
+
+    As `sim.vehicle.initial_state`: rigid-vehicle acceleration (eq 37), the drive torque
+    each wheel gets after accelerating its drivetrain, load transfer, slip and twist.
+    """
+    lay = layout_of(p)
+    c, dr = veh.constants(p), drive_constants(p)
+    r, t = p.resistance, p.tyre
+    v = speed_m_s
+    f_roll = (r.rolling_f0 + r.rolling_f2_s2_m2 * v * v) * math.tanh(v / r.rolling_speed_eps_m_s)
+    accel = float(reference_accel(p, torque_nm, v))
+    drive = wheel_torque_gain(p) * torque_nm - dr.wheel_side * accel / c.radius
+    f_z = c.fz0.copy()
+    for _ in range(4):  # rolling resistance <-> load transfer
+        f_x = (drive - f_roll * f_z * c.radius - c.j_w * accel / c.radius) / c.radius
+        f_bush = f_x - c.m_u * accel
+        sol = veh._vertical_statics(p, c, f_bush, float(np.sum(drive)))
+        f_z = c.fz0 - c.k_r * sol[2:]
+    x = np.zeros(lay.n_states)
+    x[veh.XB], x[veh.VXB], x[veh.ZB], x[veh.PITCH] = station_m, v, sol[0], sol[1]
+    x[veh.ZU:veh.ZU + 4] = sol[2:]
+    x[veh.XR:veh.XR + 4] = f_bush / c.k_x
+    x[veh.VXU:veh.VXU + 4] = v
+    kap4 = ca.SX.sym("kappa", 4)
+    mf = ca.Function("mf4", [kap4], [veh.magic_formula(kap4, ca.SX(ca.DM(f_z)), p)])
+    kappa = veh._bisect(mf, f_x, np.full(4, -0.05), np.full(4, 0.05))
+    x[veh.SLIP:veh.SLIP + 4] = t.relaxation_length_m * kappa
+    omega = (v + math.hypot(v, t.low_speed_m_s) * kappa) / c.radius
+    x[veh.OMEGA:veh.OMEGA + 4] = omega
+    twist = _static_twist(p, drive)
+    if lay.name == "4-on-board":
+        x[BASE:BASE + 4] = omega
+        x[BASE + 4:BASE + 8] = twist
+    elif lay.name == "2-on-board":
+        for ax in range(2):
+            x[BASE + 5 * ax] = 0.5 * (omega[2 * ax] + omega[2 * ax + 1])
+            x[BASE + 5 * ax + 2:BASE + 5 * ax + 4] = twist[2 * ax:2 * ax + 2]
+    x[list(lay.tm)] = torque_nm
+    return x
+
+
+def _static_twist(p: PlantParams, torque: FloatArray) -> FloatArray:
+    """Half-shaft twist carrying `torque` at rest (eqs 19-22 inverted; 0 for no torque)."""
+    tw = ca.SX.sym("tw", 4)
+    fn = ca.Function("tk4", [tw], [veh.halfshaft_torque(tw, ca.SX.zeros(4), p)])
+    d = p.drivetrain
+    span = float(np.max(np.abs(torque))) / d.halfshaft_stiffness_nm_rad + p.backlash_half_rad
+    span += 10.0 / d.backlash_shape_per_rad
+    out = veh._bisect(fn, torque, np.full(4, -span), np.full(4, span))
+    return np.where(torque == 0.0, 0.0, out)
+
+
+class SuvVehicle:
+    """Numpy-side driver of the compiled SUV step (as `sim.vehicle.Vehicle`)."""
+
+    def __init__(self, params: PlantParams, road: EffectiveRoad, state: FloatArray,
+                 cache_dir: Path | None = None) -> None:
+        self.params, self.road = params, road
+        self.layout = lay = layout_of(params)
+        self.consts = veh.constants(params)
+        self.n_sub = n = params.integration.substeps
+        self.dt = params.integration.step_s
+        fn = compiled(build_step(params), cache_dir=cache_dir, enable=params.integration.compile)
+        self._fn = fn
+        self._tau: FloatArray = np.arange(2 * n + 1, dtype=np.float64) * (0.5 * self.dt / n)
+        self._x = np.array(state, dtype=np.float64)
+        self._cmd = np.zeros(lay.n_motors * n)
+        self._road = np.zeros(8 * (2 * n + 1))
+        self._traj = np.tile(self._x, n)
+        self._acc = np.zeros(2)
+        buf: Any
+        buf, self._eval = fn.buffer()
+        for i, arr in enumerate((self._x, self._cmd, self._road)):
+            buf.set_arg(i, arr.data)
+        buf.set_res(0, self._traj.data)
+        buf.set_res(1, self._acc.data)
+        self._buf = buf
+        self._cmd_view = self._cmd.reshape((lay.n_motors, n), order="F")
+        self._road_view = self._road.reshape((8, 2 * n + 1), order="F")
+        self.traj = self._traj.reshape((lay.n_states, n), order="F")
+
+    @property
+    def x(self) -> FloatArray:
+        """Current state (updated in place by `step`; do not modify)."""
+        return self._x
+
+    @property
+    def accel(self) -> FloatArray:
+        """Body longitudinal and vertical acceleration at the end of the last step."""
+        return self._acc
+
+    def wheel_stations(self) -> FloatArray:
+        """Longitudinal road position of the four contact points."""
+        out: FloatArray = self._x[veh.XB] + self.consts.lx + self._x[veh.XR:veh.XR + 4]
+        return out
+
+    def step(self, command: FloatArray) -> None:
+        """Advance one step; `command` (n_motors) is held over it (each motor's total)."""
+        x = self._x
+        self.road.sample_path_into(self.wheel_stations(), x[veh.VXU:veh.VXU + 4], self._tau,
+                                   self._road_view)
+        self._cmd_view[:] = np.asarray(command, dtype=np.float64)[:, None]
+        self._eval()
+        if self._buf.ret() != 0:
+            raise RuntimeError("SUV plant step evaluation failed")
+        x[:] = self.traj[:, -1]
+        if not np.isfinite(x[veh.VXB]):
+            raise FloatingPointError("SUV plant state is not finite")
