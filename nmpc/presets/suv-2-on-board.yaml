@@ -5,8 +5,8 @@
 # Real-time settings of Section 6.1 (the bold rows of Table 2): sampling time t_s =
 # 0.006 s, N_h = 7 steps, 1 solver iteration(s), model discretisation t_s / 2. Preview
 # t_p (Section 5.1): 0.030 s, held beyond (eq 44). No pure delay (Section 4.1).
-# Weights: ours, from a small eq-49 grid on this plant (the paper tuned its own on its
-# plant; its values are not published).
+# Weights: ours, the best of a small eq-49 grid (w1 = w2, each KPI relative to passive)
+# over q_terminal, r_du, r_u on this plant; the paper tuned its own (not published).
 plant: suv-2-on-board
 preview_s: 0.030
 backlash_shape_per_rad: 1000.0   # eq 22 a_d of the model (the plant's: 2000)
@@ -18,7 +18,7 @@ nmpc:
   delay_s: 0.0
   corr_max: 400.0      # the motor's T_m,max (Table 1); eq 38 bounds request + correction
   q_acc: 1.0
-  q_terminal: 0.01
-  r_du: 1.0e-6
-  r_u: 1.0e-8
+  q_terminal: 0.3
+  r_du: 1.0e-08
+  r_u: 1.0e-07
   q_speed: 0.0
