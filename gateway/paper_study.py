@@ -27,12 +27,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+import nmpc
 from gateway import kpi
 from gateway.schema import ConfigError, load_dataclass, read_yaml, rng
 from nmpc.ocp import NmpcSettings
 
 FloatArray = NDArray[np.float64]
-MODEL_PRESET_DIR = Path(__file__).resolve().parent.parent / "nmpc" / "presets"
+MODEL_PRESET_DIR = Path(nmpc.__file__).parent / "presets"
 CONFIGS = ("in-wheel", "4-on-board", "2-on-board")
 KPIS = ("rms_acc_error", "vdv", "rms_jerk", "max_acc_error")  # eqs 45, 46, 47, 48
 STEP_HEIGHT_M = 0.02  # Section 4.2, scenario 1

@@ -40,7 +40,7 @@ suspension:
     # Eq 7 (v = extension rate). Slope at v = 0: 1320*2/1.09 + 3300*0.266 = 3300 N s/m,
     # ~0.3 of critical on the body mode; the quadricycle's digressive shape, scaled [E].
     damper: {b1: 1320.0, c1: 2.0, d1: -0.3, b2: 3300.0, c2: 0.266, d2: 0.0}
-    bushing_stiffness_n_m: 500000.0  # [E] longitudinal hub compliance 2 mm/kN: 13-17 Hz hub mode
+    bushing_stiffness_n_m: 500000.0  # [E] longitudinal hub compliance 2 mm/kN: hub mode 13 Hz (in-wheel) to 18 Hz
     bushing_damping_ns_m: 1000.0     # [E]
     anti_angle_deg: 0.0       # [E] anti-properties of eq 9 not modelled (no data)
   rear:
