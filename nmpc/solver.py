@@ -174,12 +174,31 @@ class RtiController:
         self._warm_up()
 
     def _warm_up(self) -> None:
-        """One untimed solve: the first evaluation of each function allocates (~1 ms)."""
-        x0 = steady_state(10.0, 0.0, self.params)
+        """Untimed solves before the first real one: a flat road, a bump and a step.
+
+        The first evaluation of each function allocates (~1 ms), and the QP's code for
+        active bounds runs first when a correction saturates; on a slow or emulated CPU a
+        first run of code costs tens of milliseconds. Solving these once keeps that out of
+        the first timed solves.
+        """
+        x0 = steady_state(8.0, 20.0, self.params)
+        t = self._times
+        roads = [np.zeros(self.preview_shape)]
+        for height, shape in ((0.02, "bump"), (0.05, "step")):
+            road = np.zeros(self.preview_shape)
+            for j, lag in enumerate((0.0, 0.0, 0.1, 0.1)):  # front, then rear wheels
+                if shape == "bump":
+                    road[:, j] = height * np.exp(-((t - 0.1 - lag) / 0.03) ** 2)
+                else:
+                    road[:, j] = np.where(t >= 0.05 + lag, height, 0.0)
+                road[:, 4 + j] = np.gradient(road[:, j], t) / 8.0  # tan(beta) at 8 m/s
+            roads.append(road)
         self._budget_ms = math.inf
-        self.solve(x0, np.zeros(self.preview_shape), np.zeros(self.n_pending), 0.0, 0.0)
+        pending = np.full(self.n_pending, 20.0)
+        for road in roads:
+            self.solve(x0, road, pending, 20.0, 0.0)
+            self.reset()
         self._budget_ms = self.settings.budget_ms
-        self.reset()
         self.failures.clear()
         self._last_log.clear()
 
