@@ -116,6 +116,7 @@ class GatewayCore:
         self.last = CycleRecord()
         self.counters = Counters()
         self._fix_seq = (0, 0)
+        self._faults_unreported = FaultBit.NONE  # seen since the last GW_Status frame
         self.report_solver_time = True  # wall-clock figure; off where runs must repeat exactly
         self._rlog = RateLimitedLog(_LOG, cfg.logging.rate_limit_s)
 
@@ -154,6 +155,7 @@ class GatewayCore:
                                               self.period, self.limiter, self.cfg.safety)
         self.controller.commanded(torque_request + corr)
         self._account(now, faults, corr, out, loc)
+        self._faults_unreported |= faults
         frames = [self.codec.encode("GW_TorqueCorrection", {
             "TorqueCorrection": round(corr, 2), "CorrectionActive": int(active)}, timestamp=now)]
         if self.counters.cycles % self.status_every == 0:
@@ -161,10 +163,12 @@ class GatewayCore:
         return frames
 
     def status_frame(self, now: float) -> can.Message:
-        """GW_Status from the last cycle."""
+        """GW_Status: the last cycle's state and solver figures, and every fault bit seen
+        since the previous GW_Status (a fault of one cycle between two 10 Hz frames shows)."""
         rec = self.last
+        faults, self._faults_unreported = self._faults_unreported | rec.faults, FaultBit.NONE
         return self.codec.encode("GW_Status", {
-            "GatewayState": int(rec.state), "FaultBits": int(rec.faults) & 0xFFFF,
+            "GatewayState": int(rec.state), "FaultBits": int(faults) & 0xFFFF,
             "SolverTime": min(round(rec.solve_ms, 2), 655.35) if self.report_solver_time else 0,
             "SolverIterations": min(rec.iterations, 255)}, timestamp=now)
 

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from gateway.analyze import analyze_trace, decode_frames
+from gateway.codec import Codec, Decoded
 from gateway.config import GatewayConfig, load_config
 from gateway.core import ControlOutput, GatewayCore
 from gateway.demo import scenario_event, vehicle_constants
@@ -119,8 +120,17 @@ def test_bad_crc_on_torque_request(reference_run: LockstepResult) -> None:
         return msg
 
     run = run_lockstep(CFG, load_scenario("zebra-bump"), PARAMS, duration=6.5, tamper=corrupt)
-    _check_fault(run, t_f, FaultBit.E2E | FaultBit.TORQUE_REQUEST, t_f)
+    bits = FaultBit.E2E | FaultBit.TORQUE_REQUEST
+    _check_fault(run, t_f, bits, t_f)
     assert run.core.store.checker.stats.bad_total >= 1
+    # a fault of one cycle shows in the next GW_Status frame (10 Hz), whichever cycle it was
+    last_bad = max(r.t for r in run.records if r.faults & bits)
+    assert last_bad < t_f + 0.05
+    status = [Codec().decode(m) for m in run.frames
+              if m.arbitration_id == 0x130 and m.timestamp > last_bad - 1e-6]
+    assert isinstance(status[0], Decoded) and status[0].timestamp <= last_bad + 0.1 + 1e-6
+    assert int(status[0].values["FaultBits"]) & bits == bits
+    assert int(status[1].values["FaultBits"]) & bits == 0  # reported once
 
 
 def test_solver_exception(reference_run: LockstepResult) -> None:
