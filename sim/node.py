@@ -60,6 +60,19 @@ class Truth:
     state: FloatArray  # the full state vector per step (layout: sim/vehicle.py)
 
 
+class _SinkBus(can.BusABC):
+    """A bus that drops what is sent and never receives (the plant's warm-up)."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="sink")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        pass
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return None, False
+
+
 class PlantNode:
     """The quadricycle behind the bus, advanced in simulated time."""
 
@@ -118,6 +131,21 @@ class PlantNode:
         self._rows = np.empty((1024, len(_LOG_FIELDS) + veh.N_STATES))
         self._n_rows = 0
         self._truth: Truth | None = None
+
+    def warm_up(self, steps: int = 20, seed: int = 0) -> None:
+        """Run `steps` steps with every frame dropped, then restart the scenario (`reset`).
+
+        The first run of each code path allocates, and on a slow or emulated CPU it costs
+        tens of milliseconds: a real-time run does that before its clock starts. The bus
+        sees nothing, and the run that follows is the same as without the warm-up.
+        """
+        bus, counters, sent = self.bus, dict(self._tx_counter), self.frames_sent
+        self.bus = _SinkBus()
+        try:
+            self.step_to(steps * self.dt)
+        finally:
+            self.bus, self._tx_counter, self.frames_sent = bus, counters, sent
+            self.reset(seed)
 
     # ---- schedule -------------------------------------------------------------------
     def _schedule(self) -> list[MessageSpec]:

@@ -63,6 +63,7 @@ def run_realtime(params: PlantParams, scenario: Scenario, bus: can.BusABC, *, se
     late_log = RateLimitedLog(_LOG)
     dt = params.integration.step_s
     node = PlantNode(params, scenario, bus, seed=seed, codec=codec, cache_dir=cache_dir)
+    node.warm_up(seed=seed)
     start = began = clock()
     offset = 0.0  # simulated time at the start of the lap
     while not stop.is_set():

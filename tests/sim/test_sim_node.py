@@ -20,13 +20,17 @@ from sim.scenario import load_scenario
 _IDS = itertools.count()
 
 
-def record(params: PlantParams, name: str, seed: int, duration: float) -> list[can.Message]:
+def record(params: PlantParams, name: str, seed: int, duration: float,
+           warm_up: bool = False) -> list[can.Message]:
     channel = f"sim-node-{next(_IDS)}"
     opts: dict[str, Any] = {"interface": "virtual", "channel": channel,
                             "preserve_timestamps": True}
     plant_bus, mon = can.Bus(**opts), can.Bus(**opts)
     try:
         node = PlantNode(params, load_scenario(name), plant_bus, seed=seed)
+        if warm_up:
+            node.warm_up(seed=seed)
+            assert mon.recv(0.05) is None  # the warm-up sends nothing
         frames = []
         for k in range(1, round(duration / 0.01) + 1):
             node.step_to(k * 0.01)
@@ -50,6 +54,11 @@ def test_same_seed_gives_identical_frames(params: PlantParams) -> None:
     c = record(params, "iso8608-b", 6, 1.0)
     assert [k[:1] + k[2:] for k in key(c)] == [k[:1] + k[2:] for k in key(a)]  # same schedule
     assert key(c) != key(a)  # different sensor noise
+
+
+def test_warm_up_leaves_the_run_unchanged(params: PlantParams) -> None:
+    assert key(record(params, "zebra-bump", 3, 0.5, warm_up=True)) == key(
+        record(params, "zebra-bump", 3, 0.5))
 
 
 def test_schedule_follows_the_dbc_table(params: PlantParams) -> None:
