@@ -7,9 +7,23 @@ timeout and rate limit tenfold in wall time while the code sees nominal values.
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+
+
+def freeze_heap() -> int:
+    """Collect once and move every surviving object out of later collections (gc.freeze).
+
+    Call it when start-up is over, before a real-time loop: a full collection of the
+    start-up objects (modules, the DBC, compiled functions) takes about 20 ms on a desktop
+    CPU, four solver budgets, and the loop's own short-lived objects are then collected
+    without rescanning them. Returns the number of objects frozen.
+    """
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
 
 
 class ScaledClock:

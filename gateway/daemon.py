@@ -25,7 +25,7 @@ from typing import Any
 import can
 
 from gateway import log as glog
-from gateway.clock import RateKeeper, RateStats, ScaledClock
+from gateway.clock import RateKeeper, RateStats, ScaledClock, freeze_heap
 from gateway.codec import Codec, RxChecker
 from gateway.config import GatewayConfig, load_config
 from gateway.core import GatewayCore
@@ -129,11 +129,12 @@ class Daemon:
         notify = Notifier()
         rate = RateKeeper(self.clock, self.core.period, self.cfg.loop.max_lag_periods)
         watchdog_every = notify.watchdog_s / 2 if notify.watchdog_s else None
+        frozen = freeze_heap()
         last_ping = time.monotonic()
         notify.ready()
         _LOG.info(glog.kv("started", interface=self.cfg.bus.interface,
                           channel=self.cfg.bus.channel, time_scale=self.clock.scale,
-                          controller=self.cfg.controller.kind))
+                          controller=self.cfg.controller.kind, frozen_objects=frozen))
         try:
             while not self.stop_event.is_set():
                 deadline = rate.wait()

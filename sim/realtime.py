@@ -20,6 +20,7 @@ from pathlib import Path
 
 import can
 
+from gateway.clock import freeze_heap
 from gateway.codec import Codec
 from gateway.log import RateLimitedLog
 from sim.node import PlantNode
@@ -64,6 +65,7 @@ def run_realtime(params: PlantParams, scenario: Scenario, bus: can.BusABC, *, se
     dt = params.integration.step_s
     node = PlantNode(params, scenario, bus, seed=seed, codec=codec, cache_dir=cache_dir)
     node.warm_up(seed=seed)
+    freeze_heap()
     start = began = clock()
     offset = 0.0  # simulated time at the start of the lap
     while not stop.is_set():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import socket
@@ -88,9 +89,12 @@ def test_daemon_notifies_and_ends_with_a_zero_frame(tmp_path: Path,
     listener.start()
     plant.start()
     threading.Timer(2.0, daemon.request_stop).start()
+    gc.unfreeze()
     try:
         assert daemon.run() == 0
+        assert gc.get_freeze_count() > 10_000  # start-up objects out of the loop's collections
     finally:
+        gc.unfreeze()
         stop.set()
         plant.join(5)
         plant_bus.shutdown()
