@@ -13,31 +13,28 @@ import contextlib
 import importlib
 import os
 import re
-import signal
+import shutil
 import socket
-import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import pytest
+from vcan_bench import VcanBench
+from vcan_frames import (
+    CANDUMP_LINE,
+    CHANNEL,
+    DEFAULT_SCALES,
+    PROBE_DATA,
+    PROBE_ID,
+    send_probe,
+)
+from vcan_procs import BackgroundProcess, StartBackground, start_process
 
 HERE = Path(__file__).resolve().parent
-CHANNEL = "vcan0"
-
-# A frame the candump fixture sends until it sees it in its log: the proof that candump
-# has bound its socket. Tests ignore this id (CandumpLog.frames() drops it).
-PROBE_ID = 0x1FFFFFF0
-PROBE_DATA = bytes.fromhex("C0FFEE")
-
-# `(1797218275.991792) vcan0 123#DEADBEEF` (candump -L; extended ids print 8 hex digits,
-# remote frames `123#R`, CAN FD `123##<flags><data>`).
-CANDUMP_LINE = re.compile(
-    r"^\((?P<ts>\d+\.\d+)\) (?P<chan>\S+) (?P<id>[0-9A-F]{3}|[0-9A-F]{8})#(?P<rest>.*)$"
-)
 
 
 def vcan_unavailable_reason(channel: str = CHANNEL) -> str | None:
@@ -74,6 +71,12 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         item.add_marker(pytest.mark.vcan)
         if reason is not None:
             item.add_marker(pytest.mark.skip(reason=f"{reason}; {_UNAVAILABLE_HINT}"))
+    # The tests on the closed-loop bench (plant, daemon and candump running on vcan0 for the
+    # whole session) go last, in file order: the others want a quiet bus.
+    on_bench = [item for item in ours if "vcan_bench" in getattr(item, "fixturenames", ())]
+    if on_bench:
+        later = set(on_bench)
+        items[:] = [item for item in items if item not in later] + on_bench
 
 
 def pytest_report_header(config: pytest.Config) -> list[str] | None:
@@ -127,43 +130,6 @@ def vcan_channel() -> str:
     return CHANNEL
 
 
-@dataclass
-class BackgroundProcess:
-    """A process started in its own process group, stdout and stderr going to `log_path`."""
-
-    argv: list[str]
-    log_path: Path
-    proc: subprocess.Popen[bytes]
-    _log: IO[bytes] = field(repr=False)
-
-    def read_log(self) -> str:
-        return self.log_path.read_text(errors="replace")
-
-    def running(self) -> bool:
-        return self.proc.poll() is None
-
-    def stop(self, timeout: float = 5.0) -> int:
-        """SIGTERM the whole process group, SIGKILL it after `timeout`; return the exit status."""
-        if self.proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(self.proc.pid, signal.SIGTERM)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait(timeout)
-        else:
-            # The leader is gone; anything it left in its group goes too.
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(self.proc.pid, signal.SIGKILL)
-        self._log.close()
-        return self.proc.returncode
-
-
-StartBackground = Callable[..., BackgroundProcess]
-
-
 @pytest.fixture
 def background(tmp_path: Path) -> Iterator[StartBackground]:
     """Factory: `background(argv, name=None, **popen_kwargs)` starts a process whose output
@@ -172,18 +138,8 @@ def background(tmp_path: Path) -> Iterator[StartBackground]:
     started: list[BackgroundProcess] = []
 
     def start(argv: Sequence[str], name: str | None = None, **kwargs: Any) -> BackgroundProcess:
-        argv = [str(a) for a in argv]
-        log_path = tmp_path / f"{name or Path(argv[0]).name}.log"
-        log = log_path.open("wb")
-        proc = subprocess.Popen(
-            argv,
-            stdin=subprocess.DEVNULL,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-            **kwargs,
-        )
-        bp = BackgroundProcess(argv, log_path, proc, log)
+        log_path = tmp_path / f"{name or Path(str(argv[0])).name}.log"
+        bp = start_process(argv, log_path, **kwargs)
         started.append(bp)
         return bp
 
@@ -245,12 +201,6 @@ class CandumpLog:
             time.sleep(0.05)
 
 
-def _send_probe(channel: str) -> None:
-    import can
-
-    with can.Bus(interface="socketcan", channel=channel) as bus:
-        bus.send(can.Message(arbitration_id=PROBE_ID, is_extended_id=True, data=PROBE_DATA))
-
 
 @pytest.fixture
 def candump(background: StartBackground, vcan_channel: str) -> Iterator[CandumpLog]:
@@ -268,6 +218,66 @@ def candump(background: StartBackground, vcan_channel: str) -> Iterator[CandumpL
             pytest.fail(f"candump exited ({proc.proc.returncode}) at start:\n{proc.read_log()}")
         if time.monotonic() > deadline:
             pytest.fail(f"candump did not log its probe frame within 15 s:\n{proc.read_log()}")
-        _send_probe(vcan_channel)
+        send_probe(vcan_channel)
         time.sleep(0.1)
     yield log
+
+
+# --- the closed-loop bench: plant, gateway daemon and candump as processes on vcan0 ------
+#
+# Starting Python in the test VM costs about a minute (imports), so the closed-loop and
+# fault tests share one bench for the whole session: one `candump -D -L vcan0` (it
+# survives the link going down), one `quadgw plant --loop` at a time and one `quadgw run`
+# at a time. The pytest process reads the candump log incrementally and decodes the
+# gateway's frames with the project's codec. Tests that use `vcan_bench` run last, in file
+# order (see pytest_collection_modifyitems); each leaves the bench usable for the next.
+
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    group = parser.getgroup("vcan", "vcan0 tier")
+    group.addoption(
+        "--time-scale", default=None, metavar="S|auto",
+        help="time scale of the plant and the daemon on vcan0 (default auto: the smallest "
+             "of --vcan-scales at which both keep their deadlines; env QUADGW_VCAN_TIME_SCALE)")
+    default = ",".join(f"{s:g}" for s in DEFAULT_SCALES)
+    group.addoption(
+        "--vcan-scales", default=None, metavar="S1,S2,...",
+        help=f"candidate time scales for auto (default {default}; env QUADGW_VCAN_SCALES)")
+
+
+
+@pytest.fixture(scope="session")
+def vcan_bench(tmp_path_factory: pytest.TempPathFactory, pytestconfig: pytest.Config
+               ) -> Iterator[VcanBench]:
+    """The session's closed-loop bench on vcan0 (skipped without candump/cansend)."""
+    for tool in ("candump", "cansend", "cangen"):
+        if shutil.which(tool) is None:
+            pytest.skip(f"{tool} not found (install can-utils)")
+    bench = VcanBench(tmp_path_factory.mktemp("bench"), CHANNEL, pytestconfig)
+    _BENCHES.append(bench)
+    try:
+        yield bench
+    finally:
+        bench.close()
+        _write_summary(bench)
+
+
+def _write_summary(bench: VcanBench) -> None:
+    results = os.environ.get("QUADGW_VCAN_RESULTS")
+    if results and bench.notes:
+        with contextlib.suppress(OSError):
+            Path(results, "vcan-bench.txt").write_text("\n".join(bench.notes) + "\n")
+
+
+_BENCHES: list[VcanBench] = []
+
+
+def pytest_terminal_summary(terminalreporter: Any, exitstatus: int, config: pytest.Config
+                            ) -> None:
+    """The bench's figures (time scale choice, overruns, KPI margins, fault latencies)."""
+    notes = [n for b in _BENCHES for n in b.notes]
+    if notes:
+        terminalreporter.section("vcan0 closed-loop bench")
+        for line in notes:
+            terminalreporter.write_line(line)

@@ -28,6 +28,12 @@
 #   QUADGW_VCAN_FORCE_VM  1: use the VM even if the host has vcan0
 #   QUADGW_VCAN_NO_INSTALL 1: do not apt-get / pip install anything
 #   QUADGW_VCAN_VERBOSE   1: show the guest's kernel console (vng --verbose)
+#   QUADGW_VCAN_NO_WARM   1: do not compile the NMPC into the guest's CasADi cache first
+#   QUADGW_VCAN_NICE      niceness of the VM (default -10 as root, else 0)
+#   QUADGW_VCAN_TIME_SCALE, QUADGW_VCAN_SCALES   the closed-loop tests' time scale (default
+#                         auto: the smallest of 1,2,5,10,20,40 that keeps the deadlines)
+#   QUADGW_VCAN_GATEWAY_CONFIG  a gateway YAML the bench's daemons start from (default:
+#                         the packaged defaults; controller.kind is set by the tests)
 set -euo pipefail
 exec 2>&1 # one stream: the summary line is then really the last line of the output
 
@@ -224,6 +230,25 @@ fi
 
 prepare_results
 
+# The NMPC's CasADi functions are compiled to C once and cached (XDG_CACHE_HOME). gcc under
+# software emulation takes minutes for them, the host seconds to a minute: compile them
+# into the guest's cache folder here (kept between runs; nothing to do when it is warm).
+warm_cache() {
+    [[ ${QUADGW_VCAN_NO_WARM:-0} != 1 ]] || return 0
+    local t0 env_args=(XDG_CACHE_HOME="$results/cache")
+    t0=$(date +%s.%N)
+    [[ -z $pythonpath ]] || env_args+=(PYTHONPATH="$pythonpath")
+    if (cd "$root" && env "${env_args[@]}" "$py" -c '
+from gateway.assemble import make_controller
+from gateway.config import load_config
+make_controller(load_config(), 0.01)') >"$results/warm-cache.log" 2>&1; then
+        log "CasADi cache for the guest ready in $(span "$t0" "$(date +%s.%N)") s"
+    else
+        log "warning: could not compile the NMPC on the host (see ${results#"$root"/}/warm-cache.log); the guest will"
+    fi
+}
+warm_cache
+
 # The command run inside the guest, as a script in the results folder.
 guest_script=$results/guest.sh
 {
@@ -234,6 +259,9 @@ guest_script=$results/guest.sh
     printf 'venv=%q\n' "$venv"
     printf 'pythonpath=%q\n' "$pythonpath"
     printf 'pytest_args=(%s)\n' "$(printf '%q ' "${pytest_args[@]}")"
+    for var in QUADGW_VCAN_TIME_SCALE QUADGW_VCAN_SCALES QUADGW_VCAN_GATEWAY_CONFIG QUADGW_VCAN_KEEP_ASAMMDF; do
+        [[ -z ${!var:-} ]] || printf 'export %s=%q\n' "$var" "${!var}"
+    done
     cat <<'GUEST'
 now() { date +%s.%N; }
 now >"$results/guest-started"
@@ -269,7 +297,15 @@ vng_args=(--cpus "$cpus" --memory "$memory" --user root --run "$kernel" --cwd "$
 [[ $results == "$root"/* ]] || vng_args+=(--rwdir "$results")
 vng_args+=(--exec "bash $(printf '%q' "$guest_script")")
 
-log "booting the VM: kernel $kernel, $cpus vCPU, $memory, $([[ ${QUADGW_VCAN_KVM:-0} == 1 ]] && echo KVM || echo 'software emulation (TCG)'), timeout ${timeout_s} s"
+# The closed-loop tests are real time (time-scaled) in the guest; on a machine that other
+# jobs load, the VM runs at a higher priority (as root: nice -10) so their load delays the
+# guest's deadlines less.
+nice_level=${QUADGW_VCAN_NICE:-}
+if [[ -z $nice_level ]]; then
+    nice_level=0
+    [[ $(id -u) != 0 ]] || nice_level=-10
+fi
+log "booting the VM: kernel $kernel, $cpus vCPU, $memory, $([[ ${QUADGW_VCAN_KVM:-0} == 1 ]] && echo KVM || echo 'software emulation (TCG)'), timeout ${timeout_s} s, nice $nice_level"
 log "guest output goes to ${vm_log#"$root"/} and here"
 t_boot=$(date +%s.%N)
 launcher=()
@@ -278,6 +314,7 @@ command -v setsid >/dev/null && launcher=(setsid)
 if setpriv --help 2>/dev/null | grep -q -- --pdeathsig; then
     launcher+=(setpriv --pdeathsig TERM)
 fi
+[[ $nice_level == 0 ]] || launcher+=(nice -n "$nice_level")
 # Its own session (no terminal), no stdin, `timeout` for the whole VM run.
 : >"$vm_log" # exists before `tail -f` opens it
 "${launcher[@]}" timeout --kill-after=30 "$timeout_s" vng "${vng_args[@]}" </dev/null >>"$vm_log" 2>&1 &
