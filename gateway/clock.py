@@ -26,6 +26,37 @@ def freeze_heap() -> int:
     return gc.get_freeze_count()
 
 
+class GcWatch:
+    """Counts and times the garbage collector's pauses while installed (gc.callbacks).
+
+    A real-time loop reports them beside its overruns: a pause inside a cycle is time
+    the cycle did not have.
+    """
+
+    def __init__(self) -> None:
+        self.pauses = 0
+        self.max_s = 0.0
+        self.total_s = 0.0
+        self._t0 = 0.0
+
+    def __call__(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+            return
+        pause = time.perf_counter() - self._t0
+        self.pauses += 1
+        self.total_s += pause
+        self.max_s = max(self.max_s, pause)
+
+    def __enter__(self) -> GcWatch:
+        gc.callbacks.append(self)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self in gc.callbacks:
+            gc.callbacks.remove(self)
+
+
 class ScaledClock:
     """Monotonic time since construction, divided by `scale`."""
 

@@ -25,7 +25,7 @@ from typing import Any
 import can
 
 from gateway import log as glog
-from gateway.clock import RateKeeper, RateStats, ScaledClock, freeze_heap
+from gateway.clock import GcWatch, RateKeeper, RateStats, ScaledClock, freeze_heap
 from gateway.codec import Codec, RxChecker
 from gateway.config import GatewayConfig, load_config
 from gateway.core import GatewayCore
@@ -130,6 +130,7 @@ class Daemon:
         rate = RateKeeper(self.clock, self.core.period, self.cfg.loop.max_lag_periods)
         watchdog_every = notify.watchdog_s / 2 if notify.watchdog_s else None
         frozen = freeze_heap()
+        gc_watch = GcWatch().__enter__()
         last_ping = time.monotonic()
         notify.ready()
         _LOG.info(glog.kv("started", interface=self.cfg.bus.interface,
@@ -155,6 +156,7 @@ class Daemon:
                 if duration is not None and self.clock.now() >= duration:
                     break
         finally:
+            gc_watch.__exit__()
             notify.stopping()
             self.send(self.core.zero_frame(self.clock.now()))
             notifier.stop()
@@ -168,7 +170,8 @@ class Daemon:
                               active_cycles=c.active_cycles, fault_cycles=c.fault_cycles,
                               solver_failures=c.solver_failures, tx_errors=self.tx_errors,
                               bad_frames=store.checker.stats.bad_total,
-                              listener_errors=listener.errors))
+                              listener_errors=listener.errors, gc_pauses=gc_watch.pauses,
+                              gc_max_ms=gc_watch.max_s * 1e3))
         self.rate_stats = rate.stats
         return 0
 

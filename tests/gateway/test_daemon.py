@@ -17,7 +17,7 @@ import can
 import pytest
 
 from gateway.assemble import build_core
-from gateway.clock import RateKeeper, ScaledClock
+from gateway.clock import GcWatch, RateKeeper, ScaledClock
 from gateway.codec import Codec, Decoded, RxChecker
 from gateway.config import load_config
 from gateway.daemon import Daemon
@@ -35,6 +35,18 @@ class FakeWall:
 
     def __call__(self) -> float:
         return self.t
+
+
+def test_gc_watch_counts_and_times_collections() -> None:
+    with GcWatch() as watch:
+        junk = [[i] for i in range(200_000)]
+        gc.collect()
+        del junk
+    assert watch not in gc.callbacks
+    assert watch.pauses >= 1 and 0.0 < watch.max_s <= watch.total_s
+    n = watch.pauses
+    gc.collect()
+    assert watch.pauses == n  # uninstalled
 
 
 def test_rate_keeper_counts_overruns_and_skips(monkeypatch: pytest.MonkeyPatch) -> None:

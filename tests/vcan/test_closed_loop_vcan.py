@@ -52,7 +52,9 @@ def exit_text(run: DaemonRun) -> str:
             "tx_errors", "bad_frames")
     pct = 100.0 * s.get("overruns", 0) / max(s.get("cycles", 1), 1)
     return (f"{run.name} exit {run.returncode}: " + " ".join(
-        f"{k}={s.get(k, float('nan')):.0f}" for k in keys) + f" (overruns {pct:.2f} %)")
+        f"{k}={s.get(k, float('nan')):.0f}" for k in keys) + f" (overruns {pct:.2f} %); gc "
+        f"pauses {s.get('gc_pauses', float('nan')):.0f}, longest "
+        f"{s.get('gc_max_ms', float('nan')):.1f} ms")
 
 
 def lap_text(lap: Lap) -> str:

@@ -433,7 +433,9 @@ def test_sigterm_zero_last_frame_and_complete_trace(bench: VcanBench) -> None:
     bench.note(f"{run.name} exit line: cycles={cycles} overruns={stopped['overruns']:.0f} "
                f"({pct:.2f} %) skipped={stopped['skipped']:.0f} "
                f"fault_cycles={stopped['fault_cycles']:.0f} "
-               f"solver_failures={stopped['solver_failures']:.0f} tx_errors={tx_errors}")
+               f"solver_failures={stopped['solver_failures']:.0f} tx_errors={tx_errors} "
+               f"gc_pauses={stopped.get('gc_pauses', -1):.0f} "
+               f"gc_max_ms={stopped.get('gc_max_ms', -1):.1f}")
     assert stopped["bad_frames"] == replay, (stopped, kinds)
     assert stopped["overruns"] <= OVERRUN_LIMIT * stopped["cycles"], stopped
     if _flapped:
