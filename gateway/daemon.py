@@ -130,13 +130,14 @@ class Daemon:
         rate = RateKeeper(self.clock, self.core.period, self.cfg.loop.max_lag_periods)
         watchdog_every = notify.watchdog_s / 2 if notify.watchdog_s else None
         frozen = freeze_heap()
-        gc_watch = GcWatch().__enter__()
+        gc_watch = GcWatch()
         last_ping = time.monotonic()
         notify.ready()
         _LOG.info(glog.kv("started", interface=self.cfg.bus.interface,
                           channel=self.cfg.bus.channel, time_scale=self.clock.scale,
                           controller=self.cfg.controller.kind, frozen_objects=frozen))
         try:
+            gc_watch.__enter__()
             while not self.stop_event.is_set():
                 deadline = rate.wait()
                 self.rate_now = self.clock.now()
