@@ -55,6 +55,24 @@ def test_nmpc_beats_passive(name: str) -> None:
         assert nmpc[key] < passive[key], (key, nmpc[key], passive[key])
 
 
+def test_late_enable_same_entry_speed_and_still_beats_passive() -> None:
+    """zebra-bump-late-enable: the comfort function starts after the torque release, so
+    both runs enter the KPI window at the same speed (zebra-bump's NMPC is ~2.4 km/h
+    slower there) and the reductions are the bump's alone."""
+    name = "zebra-bump-late-enable"
+    sc = load_scenario(name)
+    passive, prun = _kpis(_passive(CFG), name)
+    nmpc, run = _kpis(CFG, name)
+    speeds = [float(np.interp(sc.event_start_m, r.truth.station, r.truth.speed))
+              for r in (prun, run)]
+    assert abs(speeds[0] - speeds[1]) < 0.05 / 3.6, speeds  # within 0.05 km/h
+    enable_t = next(r.t for r in run.records if r.state is GwState.ACTIVE)
+    assert float(np.interp(enable_t, run.truth.time, run.truth.station)) > 38.0
+    assert run.core.counters.solver_failures == 0
+    for key in ("rms_acc_error", "vdv"):
+        assert nmpc[key] < 0.85 * passive[key], (key, nmpc[key], passive[key])
+
+
 @pytest.fixture(scope="module")
 def reference_run() -> LockstepResult:
     return run_lockstep(CFG, load_scenario("zebra-bump"), PARAMS, seed=0, duration=6.5)
