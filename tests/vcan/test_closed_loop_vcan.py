@@ -13,7 +13,7 @@ into simulated time) must show the NMPC beating passive by the lockstep run's ma
 - the passive lap's KPIs within PASSIVE_REL of the lockstep passive ones (same plant, same
   seed: only the bus timing differs).
 
-Every daemon's exit line must show overruns <= 1 % of its cycles.
+Every closed-loop daemon's exit line must show overruns <= 1 % of its cycles.
 """
 
 from __future__ import annotations
