@@ -32,7 +32,6 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from gateway.casadi_build import compiled
 from sim import vehicle as veh
 from sim.params import PlantParams
 from sim.road import EffectiveRoad
@@ -272,59 +271,16 @@ def _static_twist(p: PlantParams, torque: FloatArray) -> FloatArray:
     return np.where(torque == 0.0, 0.0, out)
 
 
-class SuvVehicle:
-    """Numpy-side driver of the compiled SUV step (as `sim.vehicle.Vehicle`)."""
+class SuvVehicle(veh.StepDriver):
+    """The SUV plant: `sim.vehicle.StepDriver` on the step of this module's layouts."""
 
     def __init__(self, params: PlantParams, road: EffectiveRoad, state: FloatArray,
                  cache_dir: Path | None = None) -> None:
-        self.params, self.road = params, road
         self.layout = lay = layout_of(params)
-        self.consts = veh.constants(params)
-        self.n_sub = n = params.integration.substeps
-        self.dt = params.integration.step_s
-        fn = compiled(build_step(params), cache_dir=cache_dir, enable=params.integration.compile)
-        self._fn = fn
-        self._tau: FloatArray = np.arange(2 * n + 1, dtype=np.float64) * (0.5 * self.dt / n)
-        self._x = np.array(state, dtype=np.float64)
-        self._cmd = np.zeros(lay.n_motors * n)
-        self._road = np.zeros(8 * (2 * n + 1))
-        self._traj = np.tile(self._x, n)
-        self._acc = np.zeros(2)
-        buf: Any
-        buf, self._eval = fn.buffer()
-        for i, arr in enumerate((self._x, self._cmd, self._road)):
-            buf.set_arg(i, arr.data)
-        buf.set_res(0, self._traj.data)
-        buf.set_res(1, self._acc.data)
-        self._buf = buf
-        self._cmd_view = self._cmd.reshape((lay.n_motors, n), order="F")
-        self._road_view = self._road.reshape((8, 2 * n + 1), order="F")
-        self.traj = self._traj.reshape((lay.n_states, n), order="F")
-
-    @property
-    def x(self) -> FloatArray:
-        """Current state (updated in place by `step`; do not modify)."""
-        return self._x
-
-    @property
-    def accel(self) -> FloatArray:
-        """Body longitudinal and vertical acceleration at the end of the last step."""
-        return self._acc
-
-    def wheel_stations(self) -> FloatArray:
-        """Longitudinal road position of the four contact points."""
-        out: FloatArray = self._x[veh.XB] + self.consts.lx + self._x[veh.XR:veh.XR + 4]
-        return out
+        super().__init__(params, road, state, build_step(params), lay.n_motors, cache_dir)
+        self._cmd_view = self._cmd.reshape((lay.n_motors, self.n_sub), order="F")
 
     def step(self, command: FloatArray) -> None:
         """Advance one step; `command` (n_motors) is held over it (each motor's total)."""
-        x = self._x
-        self.road.sample_path_into(self.wheel_stations(), x[veh.VXU:veh.VXU + 4], self._tau,
-                                   self._road_view)
         self._cmd_view[:] = np.asarray(command, dtype=np.float64)[:, None]
-        self._eval()
-        if self._buf.ret() != 0:
-            raise RuntimeError("SUV plant step evaluation failed")
-        x[:] = self.traj[:, -1]
-        if not np.isfinite(x[veh.VXB]):
-            raise FloatingPointError("SUV plant state is not finite")
+        self._advance("SUV plant")

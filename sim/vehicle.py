@@ -345,31 +345,28 @@ def _vertical_statics(p: PlantParams, c: Constants, f_bush: FloatArray,
     return np.asarray(np.linalg.solve(a_mat, rhs), dtype=np.float64)
 
 
-class Vehicle:
-    """Numpy-side driver of the compiled step: road sampling, state buffers, outputs.
+class StepDriver:
+    """Numpy-side driver of a compiled step: road sampling, state buffers, outputs.
 
     The step is evaluated through a CasADi FunctionBuffer bound to preallocated numpy
-    arrays, so one call costs the compiled arithmetic and little else.
+    arrays, so one call costs the compiled arithmetic and little else. `step_fn` takes
+    (state, `n_cmd` commands per substep, road) and returns (trajectory, acceleration);
+    shared by `Vehicle` and the SUV plant (`sim.suv.SuvVehicle`).
     """
 
     def __init__(self, params: PlantParams, road: EffectiveRoad, state: FloatArray,
-                 cache_dir: Path | None = None) -> None:
-        if params.drivetrain.layout != "rear-central":
-            raise ValueError(f"sim.vehicle drives the rear-central layout, not "
-                             f"{params.drivetrain.layout!r} (see sim.suv)")
+                 step_fn: ca.Function, n_cmd: int, cache_dir: Path | None = None) -> None:
         self.params = params
         self.road = road
         self.consts = constants(params)
         self.n_sub = n = params.integration.substeps
         self.dt = params.integration.step_s
-        self._fn = compiled(build_step(params), cache_dir=cache_dir,
-                            enable=params.integration.compile)
+        self._fn = compiled(step_fn, cache_dir=cache_dir, enable=params.integration.compile)
         self._tau: FloatArray = np.arange(2 * n + 1, dtype=np.float64) * (0.5 * self.dt / n)
         self._x = np.array(state, dtype=np.float64)
-        self._cmd = np.zeros(n)
+        self._cmd = np.zeros(n_cmd * n)
         self._road = np.zeros(8 * (2 * n + 1))
         self._traj = np.tile(self._x, n)
-        self._ode = build_ode(params)
         self._acc = np.zeros(2)
         buf: Any
         buf, self._eval = self._fn.buffer()
@@ -379,16 +376,7 @@ class Vehicle:
         buf.set_res(1, self._acc.data)
         self._buf = buf
         self._road_view = self._road.reshape((8, 2 * n + 1), order="F")
-        self.traj = self._traj.reshape((N_STATES, n), order="F")
-        self.reset(state)
-
-    def reset(self, state: FloatArray) -> None:
-        """Set the state (and the outputs that go with it) without rebuilding the step."""
-        self._x[:] = state
-        self.traj[:] = self._x[:, None]
-        w0, tb0 = self.road.sample(self.wheel_stations_of(self._x)[:, None])
-        u0 = np.concatenate(([self._x[TM]], w0[:, 0], tb0[:, 0]))
-        self._acc[:] = np.asarray(self._ode(self._x, u0)[1], dtype=np.float64).ravel()
+        self.traj = self._traj.reshape((self._x.size, n), order="F")
 
     @property
     def x(self) -> FloatArray:
@@ -409,18 +397,43 @@ class Vehicle:
         out: FloatArray = x[XB] + self.consts.lx + x[XR:XR + 4]
         return out
 
-    def step(self, command: FloatArray) -> None:
-        """Advance one step; `command[k]` is the delayed motor command over substep k."""
+    def _advance(self, what: str) -> None:
+        """Sample the road under the wheels, evaluate the step (commands already set)."""
         x = self._x
         self.road.sample_path_into(self.wheel_stations_of(x), x[VXU:VXU + 4], self._tau,
                                    self._road_view)
-        self._cmd[:] = command
         self._eval()
         if self._buf.ret() != 0:
-            raise RuntimeError("plant step evaluation failed")
+            raise RuntimeError(f"{what} step evaluation failed")
         x[:] = self.traj[:, -1]
         if not np.isfinite(x[VXB]):
-            raise FloatingPointError("plant state is not finite")
+            raise FloatingPointError(f"{what} state is not finite")
+
+
+class Vehicle(StepDriver):
+    """The quadricycle's plant: `StepDriver` on the rear-drive step of this module."""
+
+    def __init__(self, params: PlantParams, road: EffectiveRoad, state: FloatArray,
+                 cache_dir: Path | None = None) -> None:
+        if params.drivetrain.layout != "rear-central":
+            raise ValueError(f"sim.vehicle drives the rear-central layout, not "
+                             f"{params.drivetrain.layout!r} (see sim.suv)")
+        super().__init__(params, road, state, build_step(params), 1, cache_dir)
+        self._ode = build_ode(params)
+        self.reset(state)
+
+    def reset(self, state: FloatArray) -> None:
+        """Set the state (and the outputs that go with it) without rebuilding the step."""
+        self._x[:] = state
+        self.traj[:] = self._x[:, None]
+        w0, tb0 = self.road.sample(self.wheel_stations_of(self._x)[:, None])
+        u0 = np.concatenate(([self._x[TM]], w0[:, 0], tb0[:, 0]))
+        self._acc[:] = np.asarray(self._ode(self._x, u0)[1], dtype=np.float64).ravel()
+
+    def step(self, command: FloatArray) -> None:
+        """Advance one step; `command[k]` is the delayed motor command over substep k."""
+        self._cmd[:] = command
+        self._advance("plant")
 
     def suspension_travel(self) -> FloatArray:
         """Travel of each corner from static, compression positive (m)."""
