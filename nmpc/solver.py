@@ -42,7 +42,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gateway.casadi_build import compiled
-from nmpc.model import N_STATES, ModelParams, steady_state
+from nmpc.model import ModelParams, steady_state
 from nmpc.ocp import (
     NmpcSettings,
     Ocp,
@@ -231,7 +231,7 @@ class RtiController:
         x = np.asarray(x0, dtype=np.float64)
         road = np.asarray(preview, dtype=np.float64)
         pend = np.asarray(pending, dtype=np.float64)
-        if x.shape != (N_STATES,) or road.shape != self.preview_shape or (
+        if x.shape != (lay.n_states,) or road.shape != self.preview_shape or (
                 pend.shape != (self.n_pending,)):
             raise _Failure("bad_shape", f"x0 {x.shape}, preview {road.shape}, "
                                         f"pending {pend.shape}")

@@ -25,10 +25,10 @@ from typing import Any, cast
 
 import casadi as ca
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from nmpc.ocp import NmpcSettings
-from nmpc.solver import RtiController, _Failure
+from nmpc.solver import RtiController
 from sim import suv as plant_suv
 from sim import vehicle as veh
 from sim.params import PlantParams
@@ -242,23 +242,3 @@ class SuvController(RtiController):
         self.reset()
         self.failures.clear()
         self._last_log.clear()
-
-    def _pack(self, out: FloatArray, x0: ArrayLike, preview: ArrayLike, pending: ArrayLike,
-              torque_request: float, prev_correction: float,
-              speed_offset: float = 0.0) -> None:
-        x = np.asarray(x0, dtype=np.float64)
-        if x.shape != (self.model.n_states,):
-            raise _Failure("bad_shape", f"x0 {x.shape}")
-        lay = self.ocp.layout
-        road = np.asarray(preview, dtype=np.float64)
-        if road.shape != self.preview_shape:
-            raise _Failure("bad_shape", f"preview {road.shape}")
-        out[lay.x0] = x
-        out[lay.preview] = road.ravel()
-        out[lay.pending] = np.asarray(pending, dtype=np.float64)
-        out[lay.torque_request] = torque_request
-        out[lay.prev_correction] = prev_correction
-        out[lay.weights] = self._weights
-        out[lay.speed_offset] = speed_offset
-        if not np.isfinite(out).all():
-            raise _Failure("nan_input")
