@@ -76,7 +76,8 @@ TABLE2: dict[str, dict[str, tuple[float, float, float, float]]] = {
 def paper_reduction(config: str, row: str) -> dict[str, float]:
     """Percent reduction of each KPI of a Table 2 row against the paper's passive row."""
     t = TABLE2[config]
-    return {k: 100.0 * (1.0 - c / p) for k, c, p in zip(KPIS, t[row], t["passive"], strict=True)}
+    return kpi.reduction_pct(dict(zip(KPIS, t["passive"], strict=True)),
+                             dict(zip(KPIS, t[row], strict=True)))
 
 
 @dataclass(frozen=True)
@@ -197,10 +198,11 @@ def paper_step(configs: tuple[str, ...] = CONFIGS, preview: bool = True,
         row_key = "nmpc_preview" if preview else "nmpc_no_preview"
         paper = paper_reduction(config, row_key) if config in TABLE2 else {}
         paper_rt = paper_reduction(config, "rt_" + row_key) if config in TABLE2 else {}
+        ours = kpi.reduction_pct(out["passive"].kpis, out["nmpc"].kpis)
         for k in KPIS:
             pas, ctl = out["passive"].kpis[k], out["nmpc"].kpis[k]
             rows.append({"configuration": config, "kpi": k, "passive": pas, "nmpc": ctl,
-                         "reduction_pct": 100.0 * (1.0 - ctl / pas),
+                         "reduction_pct": ours[k],
                          "paper_reduction_pct": paper.get(k, math.nan),
                          "paper_rt_reduction_pct": paper_rt.get(k, math.nan),
                          "paper_passive": TABLE2[config]["passive"][KPIS.index(k)]
