@@ -174,13 +174,23 @@ class RtiController:
         self._warm_up()
 
     def _warm_up(self) -> None:
-        """Untimed solves before the first real one: a flat road, a bump and a step.
+        """Untimed solves of `_warm_up_cases` before the first real one.
 
         The first evaluation of each function allocates (~1 ms), and the QP's code for
         active bounds runs first when a correction saturates; on a slow or emulated CPU a
         first run of code costs tens of milliseconds. Solving these once keeps that out of
         the first timed solves.
         """
+        self._budget_ms = math.inf
+        for x0, road, pending, request in self._warm_up_cases():
+            self.solve(x0, road, pending, request, 0.0)
+            self.reset()
+        self._budget_ms = self.settings.budget_ms
+        self.failures.clear()
+        self._last_log.clear()
+
+    def _warm_up_cases(self) -> list[tuple[FloatArray, FloatArray, FloatArray, float]]:
+        """(x0, preview, pending, request): a flat road, a bump and a saturating step."""
         x0 = steady_state(8.0, 20.0, self.params)
         t = self._times
         roads = [np.zeros(self.preview_shape)]
@@ -193,14 +203,8 @@ class RtiController:
                     road[:, j] = np.where(t >= 0.05 + lag, height, 0.0)
                 road[:, 4 + j] = np.gradient(road[:, j], t) / 8.0  # tan(beta) at 8 m/s
             roads.append(road)
-        self._budget_ms = math.inf
         pending = np.full(self.n_pending, 20.0)
-        for road in roads:
-            self.solve(x0, road, pending, 20.0, 0.0)
-            self.reset()
-        self._budget_ms = self.settings.budget_ms
-        self.failures.clear()
-        self._last_log.clear()
+        return [(x0, road, pending, 20.0) for road in roads]
 
     # Shapes ---------------------------------------------------------------------------
     def preview_times(self) -> FloatArray:

@@ -19,7 +19,6 @@ trade-off). Motor: eq 27. Output eq 35, reference eq 37 for the whole vehicle.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, cast
 
@@ -234,11 +233,7 @@ class SuvController(RtiController):
         self.model = model
         super().__init__(settings, cast(Any, model))
 
-    def _warm_up(self) -> None:
-        self._budget_ms = math.inf
-        self.solve(self.model.steady(10.0, 0.0), np.zeros(self.preview_shape),
-                   np.zeros(self.n_pending), 0.0, 0.0)
-        self._budget_ms = self.settings.budget_ms
-        self.reset()
-        self.failures.clear()
-        self._last_log.clear()
+    def _warm_up_cases(self) -> list[tuple[FloatArray, FloatArray, FloatArray, float]]:
+        """One flat-road case at 10 m/s (the quadricycle's cases need its model)."""
+        return [(self.model.steady(10.0, 0.0), np.zeros(self.preview_shape),
+                 np.zeros(self.n_pending), 0.0)]
