@@ -111,12 +111,10 @@ def reference_accel(p: PlantParams, torque_nm: float, speed: FloatArray | float)
 def build_ode(p: PlantParams) -> ca.Function:
     """dx/dt = f(x, u), u = [motor commands, w[4], tan_beta[4]]; also the accelerations."""
     lay = layout_of(p)
-    c, dr = veh.constants(p), drive_constants(p)
+    dr, d = drive_constants(p), p.drivetrain
     x = ca.SX.sym("x", lay.n_states)
     u = ca.SX.sym("u", lay.n_motors + 8)
     cmd, w, tb = u[:lay.n_motors], u[lay.n_motors:lay.n_motors + 4], u[lay.n_motors + 4:]
-    t, r, d = p.tyre, p.resistance, p.drivetrain
-    vxb, vzb, pitch, wpitch = x[veh.VXB], x[veh.VZB], x[veh.PITCH], x[veh.WPITCH]
     dx = [ca.SX(0)] * lay.n_states
     gain = d.gear_ratio * d.efficiency
     wheel_t: list[Any] = []  # drive torque on each wheel (eqs 19-22 or eq 33)
@@ -131,8 +129,6 @@ def build_ode(p: PlantParams) -> ca.Function:
             dx[om_s] = (gain * x[tm] - t_shaft) / dr.j_out                         # eq 32
             wheel_t.append(t_shaft)
     else:
-        j1, j2, dj = dr.j_eq1, dr.j_eq2, dr.d_j
-        den = 8.0 * j1 * j2 - dj * dj
         for ax in range(2):
             om_df, dom, tw_l, tw_r, tm = (BASE + 5 * ax + i for i in range(5))
             sides = [x[om_df] - 0.5 * x[dom], x[om_df] + 0.5 * x[dom]]              # eq 23
@@ -141,51 +137,12 @@ def build_ode(p: PlantParams) -> ca.Function:
                 rate = sides[s] - x[veh.OMEGA + 2 * ax + s]
                 dx[tw_i] = rate
                 t_hs.append(veh.halfshaft_torque(x[tw_i], rate, p))                 # eqs 19-22
-            tl, tr = t_hs
-            t_case = gain * x[tm]
-            dx[om_df] = (4 * j2 * t_case - 4 * j2 * (tl + tr) + dj * tr - dj * tl) * 2.0 / den
-            dx[dom] = (-2 * j1 * tr + 2 * j1 * tl - dj * t_case + dj * (tl + tr)) * 4.0 / den
-            wheel_t += t_hs                                                          # eqs 24-25
+            dx[om_df], dx[dom] = veh.differential_accels(gain * x[tm], t_hs[0], t_hs[1],
+                                                         dr.j_eq1, dr.j_eq2, dr.d_j)  # 24-25
+            wheel_t += t_hs
     for m in range(lay.n_motors):
         dx[lay.tm[m]] = (cmd[m] - x[lay.tm[m]]) / p.inverter.lag_s                  # eq 27
-    fz0s = [float(0.5 * (f + math.hypot(f, t.contact_smoothing_n))) for f in c.fz0]
-    f_roll = r.rolling_f0 + r.rolling_f2_s2_m2 * vxb * vxb
-    sum_bush = sum_up = moment = ca.SX(0)
-    for k in range(4):
-        lx, rad = float(c.lx[k]), float(c.radius[k])
-        a1, b1, c1, d1, b2, c2, d2 = (float(v) for v in c.damper[:, k])
-        zu, vzu, vxu = x[veh.ZU + k], x[veh.VZU + k], x[veh.VXU + k]
-        v_ext = -(vzu - (vzb + lx * wpitch))
-        f_damp = a1 + b1 * ca.atan(c1 * v_ext + d1) + b2 * ca.atan(c2 * v_ext + d2)  # eq 7
-        f_up = c.k_z[k] * (zu - x[veh.ZB] - lx * pitch) - f_damp                    # eq 6
-        f_bush = c.k_x[k] * x[veh.XR + k] + c.c_x[k] * (vxu - vxb)                  # eq 13
-        f_ap = float(c.tan_anti[k]) * f_bush                                        # eq 9
-        defl, defl_rate = w[k] - zu, tb[k] * vxu - vzu
-        f_r = veh.smooth_pos(c.fz0[k] + c.k_r[k] * defl + t.radial_damping_ns_m * defl_rate,
-                             t.contact_smoothing_n)                                  # eq 11
-        f_t = t.tangential_stiffness_n_m * defl + t.tangential_damping_ns_m * defl_rate
-        cosb = 1.0 / ca.sqrt(1.0 + tb[k] * tb[k])
-        sinb = tb[k] * cosb
-        f_x = veh.magic_formula(x[veh.SLIP + k] / t.relaxation_length_m, f_r, p)
-        f_struct = f_r * cosb - f_t * sinb
-        dx[veh.XR + k] = vxu - vxb
-        dx[veh.VXU + k] = (-f_struct * tb[k] + f_x * cosb - f_bush) / c.m_u[k]      # eq 17
-        dx[veh.ZU + k] = vzu
-        dx[veh.VZU + k] = (f_struct + f_x * sinb - fz0s[k] - f_up - f_ap) / c.m_u[k]  # eq 10
-        om = x[veh.OMEGA + k]
-        m_roll = f_roll * f_r * rad * ca.tanh(om * rad / r.rolling_speed_eps_m_s)
-        dx[veh.OMEGA + k] = (wheel_t[k] - f_x * rad - m_roll) / c.j_w[k]            # eq 18
-        v_relax = ca.sqrt(vxu * vxu + t.low_speed_m_s**2)
-        dx[veh.SLIP + k] = (om * rad - vxu) - v_relax * x[veh.SLIP + k] / t.relaxation_length_m
-        dx[veh.ANGLE + k] = om
-        sum_bush += f_bush
-        sum_up += f_up + f_ap
-        moment += lx * (f_up + f_ap) + (p.mass.cg_height_m - rad) * f_bush + wheel_t[k]
-    f_drag = 0.5 * r.air_density_kg_m3 * r.cda_m2 * vxb * ca.fabs(vxb)               # eq 14
-    axb = (sum_bush - f_drag) / p.sprung_kg                                            # eq 12
-    azb = sum_up / p.sprung_kg                                                         # eq 5
-    dx[veh.XB], dx[veh.VXB], dx[veh.ZB], dx[veh.VZB] = vxb, axb, vzb, azb
-    dx[veh.PITCH], dx[veh.WPITCH] = wpitch, moment / p.mass.pitch_inertia_kgm2
+    axb, azb = veh.chassis_dynamics(x, w, tb, wheel_t, p, dx)  # eqs 5-18
     return ca.Function("quadgw_suv_ode", [x, u], [ca.vertcat(*dx), ca.vertcat(axb, azb)],
                        ["x", "u"], ["xdot", "acc"])
 

@@ -154,23 +154,30 @@ def magic_formula(kappa: ca.SX, f_z: ca.SX, p: PlantParams) -> ca.SX:
     return f_z * t.mf_d * ca.sin(t.mf_c * ca.atan(bk - t.mf_e * (bk - ca.atan(bk))))
 
 
-def build_ode(p: PlantParams) -> ca.Function:
-    """dx/dt = f(x, u), u = [delayed command, w[4], tan_beta[4]]; also the accelerations."""
+def differential_accels(t_case: Any, t_left: Any, t_right: Any, j_eq1: float, j_eq2: float,
+                        d_j: float) -> tuple[Any, Any]:
+    """Eqs 24-25: case and side-gear-difference accelerations of the open differential."""
+    den = 8.0 * j_eq1 * j_eq2 - d_j * d_j
+    tl, tr = t_left, t_right
+    dom_df = (4 * j_eq2 * t_case - 4 * j_eq2 * (tl + tr) + d_j * tr - d_j * tl) * 2.0 / den
+    dom_s = (-2 * j_eq1 * tr + 2 * j_eq1 * tl - d_j * t_case + d_j * (tl + tr)) * 4.0 / den
+    return dom_df, dom_s
+
+
+def chassis_dynamics(x: ca.SX, w: ca.SX, tb: ca.SX, wheel_torque: list[Any], p: PlantParams,
+                     dx: list[Any]) -> tuple[Any, Any]:
+    """Body and corners: fills `dx` for states 0-33 and returns (a_x, a_z) of the body.
+
+    Sprung mass longitudinal, heave and pitch (eqs 5, 12, 14); per corner the suspension
+    (eqs 6-7, 9), bushing (eq 13), tyre on the enveloped road (eqs 10-11, 17) and wheel
+    spin (eq 18) under `wheel_torque[k]`, whose reaction acts on the body's pitch. Shared
+    by the quadricycle plant and the SUV layouts (`sim.suv`).
+    """
     c = constants(p)
-    x = ca.SX.sym("x", N_STATES)
-    u = ca.SX.sym("u", 9)
-    cmd, w, tb = u[0], u[1:5], u[5:9]
-    t, r, dt = p.tyre, p.resistance, p.drivetrain
+    t, r = p.tyre, p.resistance
     vxb, vzb, pitch, wpitch = x[VXB], x[VZB], x[PITCH], x[WPITCH]
-    dx = [ca.SX(0)] * N_STATES
     fz0s = [float(0.5 * (f + math.hypot(f, t.contact_smoothing_n))) for f in c.fz0]
     f_roll = r.rolling_f0 + r.rolling_f2_s2_m2 * vxb * vxb
-    om_s = [x[OM_DF] - 0.5 * x[DOM_S], x[OM_DF] + 0.5 * x[DOM_S]]
-    t_hs = []
-    for side, tw_i in enumerate((TWIST_L, TWIST_R)):
-        rate = om_s[side] - x[OMEGA + 2 + side]
-        dx[tw_i] = rate
-        t_hs.append(halfshaft_torque(x[tw_i], rate, p))
     sum_bush = sum_up = moment = ca.SX(0)
     for k in range(4):
         lx, rad = float(c.lx[k]), float(c.radius[k])
@@ -199,26 +206,41 @@ def build_ode(p: PlantParams) -> ca.Function:
         dx[VZU + k] = (f_road_z - fz0s[k] - f_up - f_ap) / c.m_u[k]
         om = x[OMEGA + k]
         m_roll = f_roll * f_r * rad * ca.tanh(om * rad / r.rolling_speed_eps_m_s)
-        drive = t_hs[k - 2] if k >= 2 else 0.0
-        dx[OMEGA + k] = (drive - f_x * rad - m_roll) / c.j_w[k]                      # eq 18
+        dx[OMEGA + k] = (wheel_torque[k] - f_x * rad - m_roll) / c.j_w[k]            # eq 18
         v_relax = ca.sqrt(vxu * vxu + t.low_speed_m_s**2)
         dx[SLIP + k] = (om * rad - vxu) - v_relax * x[SLIP + k] / t.relaxation_length_m
         dx[ANGLE + k] = om
         sum_bush += f_bush
         sum_up += f_up + f_ap
         moment += lx * (f_up + f_ap) + (p.mass.cg_height_m - rad) * f_bush
-    moment += t_hs[0] + t_hs[1]
+    drive_reaction = wheel_torque[0] + wheel_torque[1] + wheel_torque[2] + wheel_torque[3]
+    moment += drive_reaction
     f_drag = 0.5 * r.air_density_kg_m3 * r.cda_m2 * vxb * ca.fabs(vxb)               # eq 14
     axb = (sum_bush - f_drag) / p.sprung_kg                                            # eq 12
     azb = sum_up / p.sprung_kg                                                         # eq 5
     dx[XB], dx[VXB], dx[ZB], dx[VZB] = vxb, axb, vzb, azb
     dx[PITCH], dx[WPITCH] = wpitch, moment / p.mass.pitch_inertia_kgm2
-    j1, j2, dj = c.j_eq1, c.j_eq2, c.d_j
+    return axb, azb
+
+
+def build_ode(p: PlantParams) -> ca.Function:
+    """dx/dt = f(x, u), u = [delayed command, w[4], tan_beta[4]]; also the accelerations."""
+    c = constants(p)
+    x = ca.SX.sym("x", N_STATES)
+    u = ca.SX.sym("u", 9)
+    cmd, w, tb = u[0], u[1:5], u[5:9]
+    dt = p.drivetrain
+    dx = [ca.SX(0)] * N_STATES
+    om_s = [x[OM_DF] - 0.5 * x[DOM_S], x[OM_DF] + 0.5 * x[DOM_S]]
+    t_hs = []
+    for side, tw_i in enumerate((TWIST_L, TWIST_R)):
+        rate = om_s[side] - x[OMEGA + 2 + side]
+        dx[tw_i] = rate
+        t_hs.append(halfshaft_torque(x[tw_i], rate, p))
+    axb, azb = chassis_dynamics(x, w, tb, [0.0, 0.0, *t_hs], p, dx)
     t_case = dt.gear_ratio * dt.efficiency * x[TM]
-    tl, tr = t_hs
-    den = 8.0 * j1 * j2 - dj * dj
-    dx[OM_DF] = (4 * j2 * t_case - 4 * j2 * (tl + tr) + dj * tr - dj * tl) * 2.0 / den  # eq 24
-    dx[DOM_S] = (-2 * j1 * tr + 2 * j1 * tl - dj * t_case + dj * (tl + tr)) * 4.0 / den  # eq 25
+    dx[OM_DF], dx[DOM_S] = differential_accels(t_case, t_hs[0], t_hs[1], c.j_eq1, c.j_eq2,
+                                               c.d_j)                              # eqs 24-25
     dx[TM] = (cmd - x[TM]) / p.inverter.lag_s                                          # eq 27
     return ca.Function("quadgw_plant_ode", [x, u], [ca.vertcat(*dx), ca.vertcat(axb, azb)],
                        ["x", "u"], ["xdot", "acc"])
