@@ -23,7 +23,6 @@ the offline paper study only; the CAN plant (`sim.node`) is the quadricycle's.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -183,28 +182,11 @@ def initial_state(p: PlantParams, station_m: float, speed_m_s: float,
     """
     lay = layout_of(p)
     c, dr = veh.constants(p), drive_constants(p)
-    r, t = p.resistance, p.tyre
-    v = speed_m_s
-    f_roll = (r.rolling_f0 + r.rolling_f2_s2_m2 * v * v) * math.tanh(v / r.rolling_speed_eps_m_s)
-    accel = float(reference_accel(p, torque_nm, v))
+    accel = float(reference_accel(p, torque_nm, speed_m_s))
     drive = wheel_torque_gain(p) * torque_nm - dr.wheel_side * accel / c.radius
-    f_z = c.fz0.copy()
-    for _ in range(4):  # rolling resistance <-> load transfer
-        f_x = (drive - f_roll * f_z * c.radius - c.j_w * accel / c.radius) / c.radius
-        f_bush = f_x - c.m_u * accel
-        sol = veh._vertical_statics(p, c, f_bush, float(np.sum(drive)))
-        f_z = c.fz0 - c.k_r * sol[2:]
     x = np.zeros(lay.n_states)
-    x[veh.XB], x[veh.VXB], x[veh.ZB], x[veh.PITCH] = station_m, v, sol[0], sol[1]
-    x[veh.ZU:veh.ZU + 4] = sol[2:]
-    x[veh.XR:veh.XR + 4] = f_bush / c.k_x
-    x[veh.VXU:veh.VXU + 4] = v
-    kap4 = ca.SX.sym("kappa", 4)
-    mf = ca.Function("mf4", [kap4], [veh.magic_formula(kap4, ca.SX(ca.DM(f_z)), p)])
-    kappa = veh._bisect(mf, f_x, np.full(4, -0.05), np.full(4, 0.05))
-    x[veh.SLIP:veh.SLIP + 4] = t.relaxation_length_m * kappa
-    omega = (v + math.hypot(v, t.low_speed_m_s) * kappa) / c.radius
-    x[veh.OMEGA:veh.OMEGA + 4] = omega
+    x[:BASE] = veh.chassis_state(p, station_m, speed_m_s, accel, drive, 0.05)
+    omega = x[veh.OMEGA:veh.OMEGA + 4]
     twist = _static_twist(p, drive)
     if lay.name == "4-on-board":
         x[BASE:BASE + 4] = omega

@@ -290,6 +290,40 @@ def _bisect(fn: ca.Function, target: FloatArray, lo: FloatArray, hi: FloatArray,
     return np.asarray(0.5 * (lo + hi), dtype=np.float64)
 
 
+def chassis_state(p: PlantParams, station_m: float, speed_m_s: float, accel: float,
+                  drive: FloatArray, slip_bound: float) -> FloatArray:
+    """States 0-33 (body and corners) of a quasi-static run on a flat road.
+
+    The vehicle at `speed_m_s` accelerating at `accel` with drive torque `drive[k]` on
+    each wheel: the forces each body needs to follow it, the heave/pitch/hub load
+    transfer (a 6x6 linear solve, iterated with the rolling resistance), and the slip that
+    gives each tyre its force (Magic Formula inverted within +-`slip_bound`). Shared by the
+    quadricycle's and the SUV's `initial_state`.
+    """
+    c = constants(p)
+    r, t = p.resistance, p.tyre
+    v = speed_m_s
+    f_roll = (r.rolling_f0 + r.rolling_f2_s2_m2 * v * v) * math.tanh(v / r.rolling_speed_eps_m_s)
+    f_z = c.fz0.copy()
+    for _ in range(4):  # rolling resistance <-> load transfer, converges at once
+        f_x = (drive - f_roll * f_z * c.radius - c.j_w * accel / c.radius) / c.radius
+        f_bush = f_x - c.m_u * accel
+        sol = _vertical_statics(p, c, f_bush, float(np.sum(drive)))
+        f_z = c.fz0 - c.k_r * sol[2:]
+    x = np.zeros(OM_DF)
+    x[XB], x[VXB] = station_m, v
+    x[ZB], x[PITCH] = sol[0], sol[1]
+    x[ZU:ZU + 4] = sol[2:]
+    x[XR:XR + 4] = f_bush / c.k_x
+    x[VXU:VXU + 4] = v
+    kap4 = ca.SX.sym("kappa", 4)
+    mf = ca.Function("mf4", [kap4], [magic_formula(kap4, ca.SX(ca.DM(f_z)), p)])
+    kappa = _bisect(mf, f_x, np.full(4, -slip_bound), np.full(4, slip_bound))
+    x[SLIP:SLIP + 4] = t.relaxation_length_m * kappa
+    x[OMEGA:OMEGA + 4] = (v + math.hypot(v, t.low_speed_m_s) * kappa) / c.radius
+    return x
+
+
 def initial_state(p: PlantParams, station_m: float, speed_m_s: float,
                   torque_nm: float) -> FloatArray:
     """Quasi-static state at `speed_m_s` under motor torque `torque_nm` on a flat road.
@@ -300,7 +334,7 @@ def initial_state(p: PlantParams, station_m: float, speed_m_s: float,
     (eqs 19-22 inverted), so that a run starts without a start-up transient.
     """
     c = constants(p)
-    r, t, dt = p.resistance, p.tyre, p.drivetrain
+    r, dt = p.resistance, p.drivetrain
     grav, v = r.gravity_m_s2, speed_m_s
     moving = math.tanh(v / r.rolling_speed_eps_m_s)
     f_roll = (r.rolling_f0 + r.rolling_f2_s2_m2 * v * v) * moving
@@ -310,27 +344,12 @@ def initial_state(p: PlantParams, station_m: float, speed_m_s: float,
     accel = (t_case / rr - f_drag - f_roll * p.mass.total_kg * grav) / c.m_eff
     t_hs_side = 0.5 * (t_case - c.j_eq1 * accel / rr)
     drive = np.array([0.0, 0.0, t_hs_side, t_hs_side])
-    f_z = c.fz0.copy()
-    for _ in range(4):  # rolling resistance <-> load transfer, converges at once
-        f_x = (drive - f_roll * f_z * c.radius - c.j_w * accel / c.radius) / c.radius
-        f_bush = f_x - c.m_u * accel
-        sol = _vertical_statics(p, c, f_bush, 2.0 * t_hs_side)
-        f_z = c.fz0 - c.k_r * sol[2:]
-    x = np.zeros(N_STATES)
-    x[XB], x[VXB] = station_m, v
-    x[ZB], x[PITCH] = sol[0], sol[1]
-    x[ZU:ZU + 4] = sol[2:]
-    x[XR:XR + 4] = f_bush / c.k_x
-    x[VXU:VXU + 4] = v
     kap = ca.SX.sym("kappa")
     ratio = ca.Function("mf1", [kap], [magic_formula(kap, ca.SX(1.0), p)])
     grid = np.linspace(0.0, 1.0, 2001)[None, :]
     k_peak = float(grid[0, int(np.argmax(np.asarray(ratio(grid)).ravel()))])
-    kap4 = ca.SX.sym("kappa", 4)
-    mf = ca.Function("mf4", [kap4], [magic_formula(kap4, ca.SX(ca.DM(f_z)), p)])
-    kappa = _bisect(mf, f_x, np.full(4, -k_peak), np.full(4, k_peak))
-    x[SLIP:SLIP + 4] = t.relaxation_length_m * kappa
-    x[OMEGA:OMEGA + 4] = (v + math.hypot(v, t.low_speed_m_s) * kappa) / c.radius
+    x = np.zeros(N_STATES)
+    x[:OM_DF] = chassis_state(p, station_m, v, accel, drive, k_peak)
     x[OM_DF] = 0.5 * (x[OMEGA + 2] + x[OMEGA + 3])
     tw = ca.SX.sym("tw")
     t_k = ca.Function("tk", [tw], [halfshaft_torque(tw, ca.SX(0), p)])
