@@ -30,7 +30,7 @@ from vcan_frames import (
     DEFAULT_SCALES,
     PROBE_DATA,
     PROBE_ID,
-    send_probe,
+    await_probe,
 )
 from vcan_procs import BackgroundProcess, StartBackground, start_process
 
@@ -212,14 +212,10 @@ def candump(background: StartBackground, vcan_channel: str) -> Iterator[CandumpL
         pytest.skip("candump not found (install can-utils)")
     log = CandumpLog(proc, vcan_channel)
     probe = re.compile(rf"\) {re.escape(vcan_channel)} {PROBE_ID:08X}#{PROBE_DATA.hex().upper()}$")
-    deadline = time.monotonic() + 15.0
-    while not any(probe.search(ln) for ln in log.lines()):
-        if not proc.running():
-            pytest.fail(f"candump exited ({proc.proc.returncode}) at start:\n{proc.read_log()}")
-        if time.monotonic() > deadline:
-            pytest.fail(f"candump did not log its probe frame within 15 s:\n{proc.read_log()}")
-        send_probe(vcan_channel)
-        time.sleep(0.1)
+    why = await_probe(proc, lambda: any(probe.search(ln) for ln in log.lines()), vcan_channel,
+                      15.0, 0.1)
+    if why:
+        pytest.fail(f"{why} at start:\n{proc.read_log()}")
     yield log
 
 

@@ -34,10 +34,10 @@ from vcan_frames import (
     PlantRun,
     Status,
     Trial,
+    await_probe,
     log_fields,
     parse_log_line,
     read_log_frames,
-    send_probe,
     solver_budget_failures,
 )
 from vcan_procs import (
@@ -121,16 +121,10 @@ class VcanBench:
 
     # --- reading the bus -----------------------------------------------------------------
     def _wait_candump_ready(self) -> None:
-        deadline = time.monotonic() + 30.0
-        while True:
-            if any(f.extended and f.can_id == PROBE_ID for f in self.poll()):
-                return
-            if not self.candump.running():
-                raise BenchError(f"candump exited: {self.candump.read_log()}")
-            if time.monotonic() > deadline:
-                raise BenchError("candump did not log its probe frame within 30 s")
-            send_probe(self.channel)
-            time.sleep(0.2)
+        why = await_probe(self.candump, lambda: any(
+            f.extended and f.can_id == PROBE_ID for f in self.poll()), self.channel, 30.0, 0.2)
+        if why:
+            raise BenchError(f"{why}: {self.candump.read_log()}")
 
     def poll(self) -> list[BusFrame]:
         """Read what candump logged since the last call; decode the gateway's frames."""

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import math
 import re
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -299,6 +301,22 @@ def send_probe(channel: str) -> None:
 
     with can.Bus(interface="socketcan", channel=channel) as bus:
         bus.send(can.Message(arbitration_id=PROBE_ID, is_extended_id=True, data=PROBE_DATA))
+
+
+def await_probe(proc: BackgroundProcess, logged: Callable[[], bool], channel: str,
+                timeout: float, interval: float) -> str | None:
+    """Send the probe frame until `logged()` says candump (`proc`) recorded it.
+
+    None once it has; otherwise why not (candump exited, or `timeout` s passed)."""
+    deadline = time.monotonic() + timeout
+    while not logged():
+        if not proc.running():
+            return f"candump exited ({proc.proc.returncode})"
+        if time.monotonic() > deadline:
+            return f"candump did not log its probe frame within {timeout:g} s"
+        send_probe(channel)
+        time.sleep(interval)
+    return None
 
 
 class BenchError(AssertionError):
