@@ -3,7 +3,10 @@
 The station (distance along the route, of the vehicle's reference point, the centre of
 gravity, where the logger's antenna position is referred to) is dead-reckoned with the
 estimated speed every cycle and pulled towards each GPS fix by a complementary-filter gain.
-A fix is first moved forward by the logger's latency. Localisation is valid only while
+A fix is first moved forward by its age at the cycle that folds it in: the logger's
+latency plus the time since its frame arrived (a fix that arrives just after a cycle
+started is folded in one period later, and at 30 km/h that period is 8 cm against a 25 cm
+bump). Localisation is valid only while
 the fix quality is good enough (solution type, satellites), the fix is fresh, lies close
 to the route (lateral offset) and agrees with the dead-reckoned station (innovation), and
 the preview ahead is covered by the map. A fix that lies off the route near the
@@ -62,7 +65,7 @@ class Localiser:
         if self.station is not None:
             self.station += speed * dt
         if fix is not None:
-            self._fold(fix, speed)
+            self._fold(now, fix, speed)
         if self.station is None:
             return Localisation(0.0, False, self._reason)
         reason = self._reason
@@ -73,7 +76,7 @@ class Localiser:
             reason = "outside map"
         return Localisation(self.station, reason == "ok", reason)
 
-    def _fold(self, fix: GpsFix, speed: float) -> None:
+    def _fold(self, now: float, fix: GpsFix, speed: float) -> None:
         cfg = self.cfg
         if fix.solution_type < cfg.min_solution_type or fix.satellites < cfg.min_satellites:
             self._reject(f"fix quality {fix.solution_type}/{fix.satellites} sats")
@@ -87,7 +90,8 @@ class Localiser:
         if abs(lateral) > cfg.max_lateral_m:
             self._reject(f"off route {lateral:.2f} m")
             return
-        s_now = s_fix + speed * cfg.gps_latency_s
+        since_rx = min(max(now - fix.rx_time, 0.0), self.gps_timeout)
+        s_now = s_fix + speed * (cfg.gps_latency_s + since_rx)
         self.last_fix_t = fix.rx_time
         if self.station is None:
             self.station, self._reason = s_now, "ok"

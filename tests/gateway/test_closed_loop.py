@@ -73,6 +73,37 @@ def test_late_enable_same_entry_speed_and_still_beats_passive() -> None:
         assert nmpc[key] < 0.85 * passive[key], (key, nmpc[key], passive[key])
 
 
+def test_gps_fixes_folded_a_cycle_after_they_arrived_keep_the_reduction() -> None:
+    """On a real bus the GPS logger is not in phase with the loop: a fix that arrives just
+    after a cycle started is folded in at the next one. Every fix delayed so (stored with
+    its arrival time, a period before the cycle that sees it) must cost the NMPC little:
+    the localiser ages it by the time since it arrived (8 cm at 30 km/h otherwise, and
+    the reduction fell from 36 % to 13 %)."""
+    name = "zebra-bump"
+    vbox = {s.frame_id for s in Codec().table.sent_by("VBOX")}
+    held: list[tuple[float, can.Message]] = []
+
+    def hold(t: float, msg: can.Message) -> can.Message | None:
+        if msg.arbitration_id in vbox:
+            held.append((t, msg))
+            return None
+        return msg
+
+    def release(t: float, core: GatewayCore, plant: Any) -> None:
+        while held and held[0][0] < t - 1e-9:
+            t_prev, msg = held.pop(0)
+            core.store.put(msg, t_prev + 1e-4)  # came 0.1 ms after the previous cycle
+        return None
+
+    passive, _ = _kpis(_passive(CFG), name)
+    nominal, _ = _kpis(CFG, name)
+    late, run = _kpis(CFG, name, tamper=hold, hook=release)
+    assert run.core.counters.active_cycles > 0.5 * len(run.records)
+    for key in ("rms_acc_error", "vdv"):
+        red = [100.0 * (1.0 - k[key] / passive[key]) for k in (nominal, late)]
+        assert red[1] > red[0] - 3.0, (key, red)
+
+
 @pytest.fixture(scope="module")
 def reference_run() -> LockstepResult:
     return run_lockstep(CFG, load_scenario("zebra-bump"), PARAMS, seed=0, duration=6.5)

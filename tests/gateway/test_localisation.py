@@ -38,6 +38,23 @@ def test_fixes_on_a_moving_vehicle_keep_it_valid() -> None:
     assert out.valid and out.station == pytest.approx(s, abs=0.05)
 
 
+@pytest.mark.parametrize("late_cycles", [0, 1, 3])
+def test_a_fix_folded_in_cycles_after_it_arrived_is_aged_by_that_time(late_cycles: int) -> None:
+    """A fix whose frame came just after a cycle started is folded in at a later cycle;
+    the station must not fall behind by speed x the wait (8 cm per 10 ms at 8 m/s)."""
+    r, speed, dt = route(), 8.0, 0.01
+    loc = localiser(r)
+    t, s, pending = 0.0, 20.0, []
+    for k in range(300):
+        t, s = round(t + dt, 9), s + speed * dt
+        if k % 10 == 0:  # arrives 1 ms after the cycle at t: the cycle at t + dt sees it
+            pending.append((k + 1 + late_cycles, fix_at(r, s - speed * CFG.gps_latency_s
+                                                        + speed * 0.001, t + 0.001)))
+        due = [f for at, f in pending if at == k]
+        out = loc.update(t, dt, speed, due[0] if due else None)
+    assert out.valid and out.station == pytest.approx(s, abs=0.005)
+
+
 def test_off_route_fix_is_rejected() -> None:
     r = route()
     loc = localiser(r)
