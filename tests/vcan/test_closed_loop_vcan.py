@@ -62,7 +62,7 @@ def lap_text(lap: Lap) -> str:
     return (f"{lap.label} lap: {len(lap.frames)} frames, {len(lap.wheel_ts)} wheel-speed and "
             f"{len(lap.corrections)} correction frames, {active} active, "
             f"{lap.misses()} deadline misses, longest wheel-speed gap "
-            f"{lap.max_wheel_gap():.2f} periods")
+            f"{lap.max_wheel_gap():.2f} periods; {lap.lead_text()}")
 
 
 def test_time_scale_is_the_smallest_that_keeps_deadlines(vcan_bench: VcanBench) -> None:

@@ -19,6 +19,7 @@ import pytest
 from vcan_frames import (
     ID_CORRECTION,
     ID_STATUS,
+    ID_VCU,
     ID_WHEELS,
     OVERRUN_LIMIT,
     PROBE_ID,
@@ -404,14 +405,17 @@ class VcanBench:
                   and not (f.extended and f.can_id == PROBE_ID)]
         wheel_ts = [ts for ts, _ in self.wheels if t0 <= ts < end]
         corr = [c for c in self.corrections if begin <= c.ts < end]
-        return Lap(label, scale, self.period, t0, frames, wheel_ts, [c.ts for c in corr], corr)
+        vcu = [f.ts for f in frames if f.can_id == ID_VCU and not f.extended]
+        return Lap(label, scale, self.period, t0, frames, wheel_ts, [c.ts for c in corr], corr,
+                   vcu)
 
     def lap_misses_so_far(self, t0: float) -> int:
         """Deadline misses (see Lap.misses) from bus time `t0` to now."""
         corr = [c.ts for c in self.corrections_since(t0)]
         wheel = [ts for ts, _ in self.wheels if ts >= t0]
+        vcu = [f.ts for f in self.since(t0, ID_VCU)]
         return Lap("partial", self._current_scale(), self.period, t0, [], wheel, corr,
-                   []).misses()
+                   [], vcu).misses()
 
     # --- the time scale ------------------------------------------------------------------
     def calibrate(self) -> float:

@@ -212,27 +212,63 @@ class Lap:
     wheel_ts: list[float]
     correction_ts: list[float]
     corrections: list[Correction]
+    vcu_ts: list[float] = field(default_factory=list)  # the plant's first frame of a step
 
     def sim(self, ts: float) -> float:
         """Simulated seconds since the lap's start."""
         return (ts - self.t0) / self.scale
 
-    def misses(self) -> int:
-        """Wheel-speed periods in which no GW_TorqueCorrection frame went out.
+    def step_grid(self) -> tuple[float, float]:
+        """(bus time of a plant step, wall period): the plant's steps run on that grid.
 
-        The daemon places its deadlines just after the wheel-speed frame, so every period
-        between two of them holds exactly one correction frame while the loop keeps its
-        deadlines; a period without one is a cycle that did not finish within its period
-        (an overrun, or a cycle longer than a period). A conservative count of overruns.
+        The plant's step k starts at its deadline start + k * period * scale: it drains its
+        receive queue (the correction the inverter uses for that step), integrates, then
+        sends the period's burst, VCU frame first. The burst comes at least the step's
+        compute time after the deadline and later when the plant is slow, never earlier,
+        so the lower envelope of the VCU frames' arrival is the grid (the compute time of
+        the fastest step after it, a fraction of a millisecond, is the error).
         """
+        ts = self.vcu_ts or self.wheel_ts
+        p = self.period * self.scale
+        base = ts[0]
+        return base + min(t - base - round((t - base) / p) * p for t in ts), p
+
+    def leads(self) -> list[float]:
+        """Per wheel-speed period, how long (wall s) before the plant's next step the
+        period's correction frame arrived (negative: it missed that step; -inf: none)."""
         import bisect
 
-        missed = 0
+        if not self.wheel_ts:
+            return []
+        g0, p = self.step_grid()
+        out = []
         for a, b in zip(self.wheel_ts, self.wheel_ts[1:], strict=False):
-            i = bisect.bisect_left(self.correction_ts, a)
-            if i >= len(self.correction_ts) or self.correction_ts[i] >= b:
-                missed += 1
-        return missed
+            nxt = g0 + (math.floor((a - g0) / p + 1e-6) + 1) * p
+            i = bisect.bisect_right(self.correction_ts, a)
+            out.append(nxt - self.correction_ts[i] if i < len(self.correction_ts)
+                       and self.correction_ts[i] < b else -math.inf)
+        return out
+
+    def misses(self) -> int:
+        """Wheel-speed periods whose GW_TorqueCorrection frame did not reach the plant's
+        next step (see `leads`).
+
+        The daemon places its deadlines just after the wheel-speed frame; the correction
+        it computes must be on the bus before the plant's next step drains its queue, as
+        in lockstep, or the inverter applies it one step late (10 ms more delay: the
+        packaged NMPC's rms_acc_error reduction falls from 36 % to 4 % on zebra-bump, see
+        `quadgw sweep --param pure_delay`). A period without a frame, or with one that came
+        after the next step started, is a missed deadline.
+        """
+        return sum(1 for lead in self.leads() if lead < 0.0)
+
+    def lead_text(self) -> str:
+        """The corrections' lead on the plant's next step, in simulated ms."""
+        leads = sorted(x / self.scale * 1e3 for x in self.leads() if x > -math.inf)
+        if not leads:
+            return "no correction frames"
+        return (f"correction frames {leads[len(leads) // 2]:.1f} ms (sim) before the "
+                f"plant's next step in the median, {leads[0]:.1f} ms at the least")
 
     def max_wheel_gap(self) -> float:
         """The longest gap between wheel-speed frames, in plant periods (1 = on time)."""
