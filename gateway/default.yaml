@@ -30,7 +30,7 @@ route:
   max_innovation_m: 1.0   # a fix this far from the dead-reckoned station invalidates it
   min_solution_type: 3    # 3 RTK float, 4 RTK fixed
   min_satellites: 5
-  gps_latency_s: 0.02     # age of a GPS fix when its frame arrives
+  gps_latency_s: 0.02     # age of a GPS fix when its frame arrives (the wait for the cycle is added)
   gps_gain: 0.2           # complementary-filter gain of a fix against wheel odometry
 
 controller:
