@@ -214,14 +214,43 @@ class ParamLayout:
         return self.torque_request + 8
 
 
-def _rk4(x: Any, cmd: Any, road0: Any, road1: Any, h: float, p: Model,
-         t_req: Any = None) -> Any:
+@dataclass(frozen=True)
+class _Quadricycle:
+    """The quadricycle's `ModelParams` seen through `PredictionModel` (eqs 5-27, 35, 37)."""
+
+    p: ModelParams
+    n_states: int = N_STATES
+
+    @property
+    def pure_delay(self) -> float:
+        return self.p.pure_delay
+
+    @property
+    def torque_min(self) -> float:
+        return self.p.torque_min
+
+    @property
+    def torque_max(self) -> float:
+        return self.p.torque_max
+
+    def derivative(self, x: Any, cmd: Any, w: Any, tan_beta: Any, torque_request: Any) -> Any:
+        return dynamics(x, cmd, w, tan_beta, self.p)
+
+    def accel(self, x: Any, torque_request: Any) -> Any:
+        return body_accel(x, self.p)
+
+    def reference(self, torque_request: Any, v: Any) -> Any:
+        p = self.p
+        return (p.drive_force(torque_request) - rolling_resistance(v, p)
+                - drag(v, p)) / p.mass_equivalent  # eq 37
+
+
+def _rk4(x: Any, cmd: Any, road0: Any, road1: Any, h: float, model: PredictionModel,
+         t_req: Any) -> Any:
     mid = 0.5 * (road0 + road1)
 
     def f(xx: Any, rd: Any) -> Any:
-        if isinstance(p, ModelParams):
-            return dynamics(xx, cmd, rd[0:4], rd[4:8], p)
-        return p.derivative(xx, cmd, rd[0:4], rd[4:8], t_req)
+        return model.derivative(xx, cmd, rd[0:4], rd[4:8], t_req)
 
     k1 = f(x, road0)
     k2 = f(x + 0.5 * h * k1, mid)
@@ -247,9 +276,8 @@ class Ocp:
 def build_ocp(settings: NmpcSettings, params: Model) -> Ocp:
     """Single-shooting residual of eq 34 as CasADi SX expressions."""
     grid = make_grid(settings, params)
-    quad = isinstance(params, ModelParams)
-    layout = (ParamLayout(grid.n_nodes, grid.n_pending) if isinstance(params, ModelParams)
-              else ParamLayout(grid.n_nodes, grid.n_pending, params.n_states))
+    model = _Quadricycle(params) if isinstance(params, ModelParams) else params
+    layout = ParamLayout(grid.n_nodes, grid.n_pending, model.n_states)
     u = ca.SX.sym("u", grid.n_controls)
     p = ca.SX.sym("p", layout.size)
     x = p[layout.x0]
@@ -257,20 +285,12 @@ def build_ocp(settings: NmpcSettings, params: Model) -> Ocp:
     pending = p[layout.pending]
     t_req = p[layout.torque_request]
     inputs = ca.vertcat(pending, t_req + u)
-    if isinstance(params, ModelParams):
-        a_ref = (params.drive_force(t_req) - rolling_resistance(x[0], params)
-                 - drag(x[0], params)) / params.mass_equivalent  # eq 37
-    else:
-        a_ref = params.reference(t_req, x[0])
+    a_ref = model.reference(t_req, x[0])  # eq 37
     states = [x]
     for j, h in enumerate(grid.sub_h):
-        x = _rk4(x, inputs[grid.sub_input[j]], road[:, j], road[:, j + 1], h, params,
-                 None if quad else t_req)
+        x = _rk4(x, inputs[grid.sub_input[j]], road[:, j], road[:, j + 1], h, model, t_req)
         states.append(x)
-    if isinstance(params, ModelParams):
-        accel = [body_accel(s, params) for s in states]
-    else:
-        accel = [params.accel(s, t_req) for s in states]
+    accel = [model.accel(s, t_req) for s in states]
     sq = ca.sqrt(p[layout.weights])  # q_acc, q_terminal, r_du, r_u, q_speed
     v_ref0 = states[0][0] + p[layout.speed_offset]
     times = grid.node_times
