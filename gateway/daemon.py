@@ -137,27 +137,26 @@ class Daemon:
                           channel=self.cfg.bus.channel, time_scale=self.clock.scale,
                           controller=self.cfg.controller.kind, frozen_objects=frozen))
         try:
-            gc_watch.__enter__()
-            while not self.stop_event.is_set():
-                deadline = rate.wait()
-                self.rate_now = self.clock.now()
-                extra = FaultBit.OVERRUN if rate.lagging else FaultBit.NONE
-                if self._tx_failed:
-                    extra |= FaultBit.TX
-                    self._tx_failed = False
-                for msg in self.core.cycle(self.clock.now(), extra):
-                    self.send(msg)
-                if self.cfg.loop.phase_align:
-                    self._follow_phase(rate, deadline)
-                if self.probe is not None:
-                    self.probe(deadline, self.clock.now())
-                if watchdog_every and time.monotonic() - last_ping >= watchdog_every:
-                    notify.watchdog()
-                    last_ping = time.monotonic()
-                if duration is not None and self.clock.now() >= duration:
-                    break
+            with gc_watch:
+                while not self.stop_event.is_set():
+                    deadline = rate.wait()
+                    self.rate_now = self.clock.now()
+                    extra = FaultBit.OVERRUN if rate.lagging else FaultBit.NONE
+                    if self._tx_failed:
+                        extra |= FaultBit.TX
+                        self._tx_failed = False
+                    for msg in self.core.cycle(self.clock.now(), extra):
+                        self.send(msg)
+                    if self.cfg.loop.phase_align:
+                        self._follow_phase(rate, deadline)
+                    if self.probe is not None:
+                        self.probe(deadline, self.clock.now())
+                    if watchdog_every and time.monotonic() - last_ping >= watchdog_every:
+                        notify.watchdog()
+                        last_ping = time.monotonic()
+                    if duration is not None and self.clock.now() >= duration:
+                        break
         finally:
-            gc_watch.__exit__()
             notify.stopping()
             self.send(self.core.zero_frame(self.clock.now()))
             notifier.stop()
