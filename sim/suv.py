@@ -149,28 +149,7 @@ def build_ode(p: PlantParams) -> ca.Function:
 def build_step(p: PlantParams) -> ca.Function:
     """(x0, cmd[n_motors x N], road[8 x 2N+1]) -> (X after each substep, acc at the end)."""
     lay = layout_of(p)
-    ode = build_ode(p)
-    n, nm = p.integration.substeps, lay.n_motors
-    h = p.integration.step_s / n
-    x = ca.SX.sym("x", lay.n_states)
-    q = ca.SX.sym("q", nm + 24)
-    cmd = q[:nm]
-    road = [q[nm + 8 * i:nm + 8 * (i + 1)] for i in range(3)]
-    k1 = ode(x, ca.vertcat(cmd, road[0]))[0]
-    k2 = ode(x + 0.5 * h * k1, ca.vertcat(cmd, road[1]))[0]
-    k3 = ode(x + 0.5 * h * k2, ca.vertcat(cmd, road[1]))[0]
-    k4 = ode(x + h * k3, ca.vertcat(cmd, road[2]))[0]
-    rk4 = ca.Function("quadgw_suv_rk4", [x, q], [x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)])
-    acc = rk4.mapaccum("quadgw_suv_substeps", n)
-    x0 = ca.MX.sym("x0", lay.n_states)
-    cmds = ca.MX.sym("cmd", nm, n)
-    rd = ca.MX.sym("road", 8, 2 * n + 1)
-    cols = [ca.vertcat(cmds[:, k], rd[:, 2 * k], rd[:, 2 * k + 1], rd[:, 2 * k + 2])
-            for k in range(n)]
-    traj = acc(x0, ca.horzcat(*cols))
-    _, a_end = ode(traj[:, n - 1], ca.vertcat(cmds[:, n - 1], rd[:, 2 * n]))
-    return ca.Function("quadgw_suv_step", [x0, cmds, rd], [traj, a_end],
-                       ["x0", "cmd", "road"], ["X", "acc"])
+    return veh.substep_function(build_ode(p), lay.n_states, lay.n_motors, p, "quadgw_suv")
 
 
 def initial_state(p: PlantParams, station_m: float, speed_m_s: float,

@@ -48,7 +48,6 @@ XB, VXB, ZB, VZB, PITCH, WPITCH = range(6)
 XR, VXU, ZU, VZU, OMEGA, SLIP, ANGLE = (6 + 4 * k for k in range(7))
 OM_DF, DOM_S, TWIST_L, TWIST_R, TM = range(34, 39)
 N_STATES = 39
-N_SUB_PARAMS = 1 + 3 * 8  # command, then (w[4], tan_beta[4]) at start, middle, end
 CORNERS = ("FL", "FR", "RL", "RR")
 
 
@@ -247,34 +246,42 @@ def build_ode(p: PlantParams) -> ca.Function:
 
 
 def build_step(p: PlantParams) -> ca.Function:
-    """(x0[39], cmd[N], road[8 x 2N+1]) -> (X[39 x N] after each substep, acc[2] at the end).
+    """(x0[39], cmd[1 x N], road[8 x 2N+1]) -> (X[39 x N] after each substep, acc[2] at the end).
 
     `cmd[k]` is the delayed motor command over substep k; `road` holds w (rows 0-3) and
     tan(beta) (rows 4-7) of FL, FR, RL, RR at the start, middle and end of each substep.
     """
-    ode = build_ode(p)
+    return substep_function(build_ode(p), N_STATES, 1, p, "quadgw_plant")
+
+
+def substep_function(ode: ca.Function, n_states: int, n_cmd: int, p: PlantParams,
+                     name: str) -> ca.Function:
+    """One plant step of `integration.substeps` RK4 substeps of `ode` (x, [cmd, w, tan_beta]).
+
+    (x0, cmd[n_cmd x N], road[8 x 2N+1]) -> (X after each substep, acc at the end): the
+    commands are held over each substep, the road is taken at its start, middle and end.
+    Shared by the quadricycle plant and the SUV layouts (`sim.suv`).
+    """
     n = p.integration.substeps
     h = p.integration.step_s / n
-    x = ca.SX.sym("x", N_STATES)
-    q = ca.SX.sym("q", N_SUB_PARAMS)
-    cmd = q[0]
-    u0 = ca.vertcat(cmd, q[1:9])
-    um = ca.vertcat(cmd, q[9:17])
-    u1 = ca.vertcat(cmd, q[17:25])
-    k1 = ode(x, u0)[0]
-    k2 = ode(x + 0.5 * h * k1, um)[0]
-    k3 = ode(x + 0.5 * h * k2, um)[0]
-    k4 = ode(x + h * k3, u1)[0]
-    rk4 = ca.Function("quadgw_plant_rk4", [x, q], [x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)])
-    acc = rk4.mapaccum("quadgw_plant_substeps", n)
-    x0 = ca.MX.sym("x0", N_STATES)
-    cmds = ca.MX.sym("cmd", n)
-    road = ca.MX.sym("road", 8, 2 * n + 1)
-    cols = [ca.vertcat(cmds[k], road[:, 2 * k], road[:, 2 * k + 1], road[:, 2 * k + 2])
+    x = ca.SX.sym("x", n_states)
+    q = ca.SX.sym("q", n_cmd + 24)
+    cmd = q[:n_cmd]
+    road = [q[n_cmd + 8 * i:n_cmd + 8 * (i + 1)] for i in range(3)]
+    k1 = ode(x, ca.vertcat(cmd, road[0]))[0]
+    k2 = ode(x + 0.5 * h * k1, ca.vertcat(cmd, road[1]))[0]
+    k3 = ode(x + 0.5 * h * k2, ca.vertcat(cmd, road[1]))[0]
+    k4 = ode(x + h * k3, ca.vertcat(cmd, road[2]))[0]
+    rk4 = ca.Function(f"{name}_rk4", [x, q], [x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    acc = rk4.mapaccum(f"{name}_substeps", n)
+    x0 = ca.MX.sym("x0", n_states)
+    cmds = ca.MX.sym("cmd", n_cmd, n)
+    rd = ca.MX.sym("road", 8, 2 * n + 1)
+    cols = [ca.vertcat(cmds[:, k], rd[:, 2 * k], rd[:, 2 * k + 1], rd[:, 2 * k + 2])
             for k in range(n)]
     traj = acc(x0, ca.horzcat(*cols))
-    _, a_end = ode(traj[:, n - 1], ca.vertcat(cmds[n - 1], road[:, 2 * n]))
-    return ca.Function("quadgw_plant_step", [x0, cmds, road], [traj, a_end],
+    _, a_end = ode(traj[:, n - 1], ca.vertcat(cmds[:, n - 1], rd[:, 2 * n]))
+    return ca.Function(f"{name}_step", [x0, cmds, rd], [traj, a_end],
                        ["x0", "cmd", "road"], ["X", "acc"])
 
 
