@@ -160,8 +160,6 @@ def resample(trace: DecodedTrace, dt: float = kpi.DT) -> Grid:
     return Grid(t, t0, columns)
 
 
-
-
 @dataclass
 class TraceResult:
     """One analysed trace: the grid, the derived motion, the event, the window, the KPIs."""

@@ -327,4 +327,3 @@ def shift_sequence(seq: FloatArray, starts: FloatArray, dt: float) -> FloatArray
     """Warm start: the old piecewise-constant sequence read at each step start + dt."""
     idx = np.searchsorted(starts, starts + dt + 1e-9, side="right") - 1
     return np.asarray(seq[np.minimum(idx, len(seq) - 1)], dtype=np.float64)
-

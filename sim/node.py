@@ -327,4 +327,3 @@ class PlantNode:
     def _vbox_time(self) -> dict[str, float]:
         f = self._fix()
         return {"TimeOfWeek": f.time_of_week_s, "GpsWeek": float(f.gps_week)}
-

@@ -201,7 +201,6 @@ class CandumpLog:
             time.sleep(0.05)
 
 
-
 @pytest.fixture
 def candump(background: StartBackground, vcan_channel: str) -> Iterator[CandumpLog]:
     """`candump -L vcan0` logging to a file, ready (its socket bound) when the test starts."""
@@ -229,7 +228,6 @@ def candump(background: StartBackground, vcan_channel: str) -> Iterator[CandumpL
 # order (see pytest_collection_modifyitems); each leaves the bench usable for the next.
 
 
-
 def pytest_addoption(parser: pytest.Parser) -> None:
     group = parser.getgroup("vcan", "vcan0 tier")
     group.addoption(
@@ -240,7 +238,6 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     group.addoption(
         "--vcan-scales", default=None, metavar="S1,S2,...",
         help=f"candidate time scales for auto (default {default}; env QUADGW_VCAN_SCALES)")
-
 
 
 @pytest.fixture(scope="session")

@@ -535,5 +535,3 @@ class VcanBench:
 
         found: Correction = self.wait_for("an ACTIVE gateway with a correction", ready, limit)
         return found
-
-

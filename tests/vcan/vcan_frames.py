@@ -30,8 +30,6 @@ CANDUMP_LINE = re.compile(
 )
 
 
-
-
 DEFAULT_SCALES = (1.0, 2.0, 5.0, 10.0, 20.0, 40.0)
 OVERRUN_LIMIT = 0.01  # overruns (and deadline misses) allowed, as a share of cycles
 SCENARIO = "zebra-bump"
@@ -331,7 +329,6 @@ class Trial:
         return f"{head}: {body}" + (f" ({self.reason})" if self.reason else "")
 
 
-
 def send_probe(channel: str) -> None:
     import can
 
@@ -357,4 +354,3 @@ def await_probe(proc: BackgroundProcess, logged: Callable[[], bool], channel: st
 
 class BenchError(AssertionError):
     """The bench is not in the state a test needs (a process died, a wait timed out)."""
-

@@ -80,9 +80,6 @@ def scale_choice(config: pytest.Config) -> tuple[float | None, tuple[float, ...]
     return None, tuple(sorted(scales))
 
 
-
-
-
 def asammdf_hidden(workdir: Path) -> dict[str, str]:
     """The environment for the bench's Python processes: `asammdf` made unimportable.
 
@@ -101,7 +98,6 @@ def asammdf_hidden(workdir: Path) -> dict[str, str]:
         'raise ImportError("asammdf hidden in the vcan0 bench (see tests/vcan/vcan_bench.py)")\n')
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(stub), env.get("PYTHONPATH")) if p)
     return env
-
 
 
 def write_daemon_configs(workdir: Path) -> None:

@@ -117,7 +117,6 @@ class ReferenceRun(threading.Thread):
             self.allowed.clear()
 
 
-
 def measure_cycle_ms() -> float:
     """The gateway's mean cycle (NMPC, receive checks included) in this process, ms: a
     lockstep run of zebra-bump's first 1.5 s (the NMPC solves from about 0.1 s on)."""
@@ -128,5 +127,3 @@ def measure_cycle_ms() -> float:
 
     run = run_lockstep(load_config(), load_scenario(SCENARIO), load_params(), duration=1.5)
     return float(run.gateway_wall_s) / max(len(run.records), 1) * 1e3
-
-
