@@ -25,6 +25,7 @@ class BusConfig:
     interface: str = field(default="virtual", metadata={"choices": ("virtual", "socketcan")})
     channel: str = "quadgw"
     bitrate: int = field(default=500000, metadata=rng(10000, 1000000))
+    rx_buffer_bytes: int = field(default=1048576, metadata=rng(0, 67108864))
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,9 @@ and sends its frames right after the solve. With `loop.phase_align` the deadline
 placed `phase_margin_ms` after the wheel-speed frames' arrival and follow that phase
 slowly (at most 1 % of a period per cycle), so the inputs are fresh when the cycle starts
 and the sensor node's clock may drift against ours without a cycle slip. Send errors
-(ENOBUFS, ENETDOWN) are counted and reported as the TX fault; the loop keeps going.
+(ENOBUFS, ENETDOWN) are counted and reported as the TX fault; the loop keeps going. On
+SocketCAN the kernel receive queue is enlarged to `bus.rx_buffer_bytes`, and frames the
+kernel still drops from it (the Notifier fell behind) are counted and logged every cycle.
 SIGTERM / SIGINT: a final zero
 correction frame, traces flushed, bus closed, exit 0. Under systemd it notifies READY and
 pings the watchdog every half interval.
@@ -30,6 +32,7 @@ from gateway.codec import Codec, RxChecker
 from gateway.config import GatewayConfig, load_config
 from gateway.core import GatewayCore
 from gateway.route import RouteMap
+from gateway.rxqueue import DropWatch, enlarge, raw_socket
 from gateway.safety import FaultBit
 from gateway.schema import ConfigError
 from gateway.sdnotify import Notifier
@@ -85,6 +88,10 @@ class Daemon:
         self._aligned = False
         self.rate_now = 0.0
         self.rate_stats = RateStats()
+        sock = raw_socket(bus)
+        self.rx_buffer = (enlarge(sock, cfg.bus.rx_buffer_bytes)
+                          if sock is not None and cfg.bus.rx_buffer_bytes else None)
+        self.drops = DropWatch(sock)
         self._rlog = glog.RateLimitedLog(_LOG, cfg.logging.rate_limit_s)
 
     def request_stop(self, *_: object) -> None:
@@ -103,6 +110,13 @@ class Daemon:
         if self.recorder is not None:
             self.recorder.record(_stamped(msg))
         return True
+
+    def _watch_drops(self) -> None:
+        """Log frames the kernel dropped from the full receive queue (rate limited)."""
+        if self.drops.poll():
+            self._rlog.warning("rx_dropped", "receive queue overflow: frames dropped by the "
+                               "kernel before the gateway read them",
+                               total=self.drops.total)
 
     def _follow_phase(self, rate: RateKeeper, deadline: float) -> None:
         """Steer the deadlines towards `phase_margin_ms` after the wheel-speed frame."""
@@ -135,7 +149,9 @@ class Daemon:
         notify.ready()
         _LOG.info(glog.kv("started", interface=self.cfg.bus.interface,
                           channel=self.cfg.bus.channel, time_scale=self.clock.scale,
-                          controller=self.cfg.controller.kind, frozen_objects=frozen))
+                          controller=self.cfg.controller.kind, frozen_objects=frozen,
+                          rx_buffer_bytes=self.rx_buffer,
+                          rx_drop_count=self.drops.available))
         try:
             with gc_watch:
                 while not self.stop_event.is_set():
@@ -147,6 +163,7 @@ class Daemon:
                         self._tx_failed = False
                     for msg in self.core.cycle(self.clock.now(), extra):
                         self.send(msg)
+                    self._watch_drops()
                     if self.cfg.loop.phase_align:
                         self._follow_phase(rate, deadline)
                     if self.probe is not None:
@@ -160,6 +177,7 @@ class Daemon:
             notify.stopping()
             self.send(self.core.zero_frame(self.clock.now()))
             notifier.stop()
+            self._watch_drops()
             if self.recorder is not None:
                 self.recorder.stop()
             self.bus.shutdown()
@@ -170,6 +188,7 @@ class Daemon:
                               active_cycles=c.active_cycles, fault_cycles=c.fault_cycles,
                               solver_failures=c.solver_failures, tx_errors=self.tx_errors,
                               bad_frames=store.checker.stats.bad_total,
+                              rx_dropped=self.drops.total,
                               listener_errors=listener.errors, gc_pauses=gc_watch.pauses,
                               gc_max_ms=gc_watch.max_s * 1e3))
         self.rate_stats = rate.stats

@@ -5,6 +5,7 @@ bus:
   interface: virtual      # virtual (in-process, for the demo) or socketcan (can0, vcan0)
   channel: quadgw         # python-can channel: a virtual bus name, or can0 / vcan0
   bitrate: 500000         # bit/s, used by the can0 bring-up (systemd/), informational here
+  rx_buffer_bytes: 1048576  # socketcan: kernel receive queue asked for (0: the kernel's default)
 
 loop:
   time_scale: 1.0         # stretch every period, timeout and rate limit by this factor (1 = real time)

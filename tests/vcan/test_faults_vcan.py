@@ -5,7 +5,8 @@ restarted, the link goes down and up, and the daemon finally gets SIGTERM. Check
 candump's recording of the bus, the daemon's log, its trace and its exit line:
 
 - the daemon keeps running and counts every bad frame it received: its `bad_frames` exit
-  count equals its own trace's received frames replayed through the same receive checks;
+  count equals its own trace's received frames replayed through the same receive checks,
+  and its `rx_dropped` count is 0: the kernel queue held every frame, the flood included;
 - a bad frame on an input the comfort function needs is a fault: GW_Status shows FAULT, the
   daemon logs the fault bits, and the correction is zero from the first cycle that starts
   after the frame arrived (that cycle starts at most one scaled period later; only the
@@ -286,16 +287,21 @@ def test_cangen_flood(bench: VcanBench) -> None:
     frames: list[BusFrame] = bench.wait_for("the flood in candump's log", flood, 60.0)
     bad = [f for f in frames if not isinstance(bench.codec.decode(f.message()), Decoded)]
     faulting = [f for f in bad if f.can_id in NEEDED]
+    granted = re.findall(r" started .*rx_buffer_bytes=(\w+)", daemon(bench).proc.read_log())
     text = (f"cangen flood: {len(frames)} frames in {frames[-1].ts - frames[0].ts:.2f} s, "
-            f"{len(bad)} bad by the receive checks, {len(faulting)} on needed inputs")
+            f"{len(bad)} bad by the receive checks, {len(faulting)} on needed inputs "
+            f"(receive queue {granted[-1] if granted else '?'} bytes)")
     if faulting:
         r = react(bench, faulting[0].ts, log_from)
         bench.note(f"{text}; from the first of those: {r.text(bench)}")
         check_zero_within_one_period(bench, r)
         bits = [int(b) for b in re.findall(r" faults bits=(\d+) ", r.log)]
+        # a frame the kernel dropped never reaches the checks: the queue must hold the flood
+        assert "receive queue overflow" not in r.log, r.log[-2000:]
         assert any(b & int(NEEDED[faulting[0].can_id]) for b in bits), r.log[-2000:]
     else:
         bench.note(f"{text}: no fault expected from it")
+        assert "receive queue overflow" not in log_since(bench, log_from)
     bench.check_alive()
     ready(bench)  # and it goes on controlling
 
@@ -439,9 +445,11 @@ def test_sigterm_zero_last_frame_and_complete_trace(bench: VcanBench) -> None:
                f"({pct:.2f} %) skipped={stopped['skipped']:.0f} "
                f"fault_cycles={stopped['fault_cycles']:.0f} "
                f"solver_failures={stopped['solver_failures']:.0f} tx_errors={tx_errors} "
+               f"rx_dropped={stopped.get('rx_dropped', -1):.0f} "
                f"gc_pauses={stopped.get('gc_pauses', -1):.0f} "
                f"gc_max_ms={stopped.get('gc_max_ms', -1):.1f}")
     assert stopped["bad_frames"] == replay, (stopped, kinds)
+    assert stopped.get("rx_dropped") == 0, stopped  # every frame on the bus was read
     assert stopped["overruns"] <= FAULT_OVERRUN_LIMIT * stopped["cycles"], stopped
     if _flapped:
         assert tx_errors > 0, stopped

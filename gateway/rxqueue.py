@@ -1,0 +1,74 @@
+"""The kernel's receive queue of a SocketCAN socket: its size, and the frames it dropped.
+
+python-can reads a raw CAN socket in its Notifier thread. When that thread falls behind
+(a flood of foreign frames, a slow machine, a long solve holding the interpreter), frames
+wait in the socket's kernel queue; once the queue is full the kernel drops the newest ones
+and counts them. The daemon asks for a larger queue at start-up and reads that count, so a
+frame lost before the gateway could check it is counted and logged, not silent.
+"""
+
+from __future__ import annotations
+
+import socket
+import struct
+from typing import Any
+
+# Linux socket options (asm-generic/socket.h); the socket module may lack the names.
+SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+SO_MEMINFO = getattr(socket, "SO_MEMINFO", 55)
+_MEMINFO_FIELDS = 9  # SK_MEMINFO_VARS; the last one, SK_MEMINFO_DROPS, is the drop count
+
+
+def raw_socket(bus: Any) -> socket.socket | None:
+    """The kernel socket behind a python-can SocketCAN bus (None for other interfaces)."""
+    sock = getattr(bus, "socket", None)
+    return sock if isinstance(sock, socket.socket) else None
+
+
+def enlarge(sock: socket.socket, want_bytes: int) -> int:
+    """Ask for a receive queue of `want_bytes`; return the size the kernel granted.
+
+    SO_RCVBUFFORCE passes `net.core.rmem_max` and needs CAP_NET_ADMIN; without it the
+    request falls back to SO_RCVBUF, which the kernel caps at `net.core.rmem_max`. The
+    kernel reports twice the requested size (it counts its bookkeeping in)."""
+    for option in (SO_RCVBUFFORCE, socket.SO_RCVBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, option, want_bytes)
+            break
+        except OSError:
+            continue
+    return int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+
+
+def dropped(sock: socket.socket) -> int | None:
+    """Frames the kernel dropped from the socket's full receive queue so far (None when
+    the kernel does not report it)."""
+    try:
+        raw = sock.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 4 * _MEMINFO_FIELDS)
+    except OSError:
+        return None
+    if len(raw) < 4 * _MEMINFO_FIELDS:
+        return None
+    return int(struct.unpack_from(f"{_MEMINFO_FIELDS}I", raw)[_MEMINFO_FIELDS - 1])
+
+
+class DropWatch:
+    """Follows the drop count of one socket; `poll()` returns the frames newly dropped."""
+
+    def __init__(self, sock: socket.socket | None) -> None:
+        self.sock = sock
+        first = dropped(sock) if sock is not None else None
+        self.available = first is not None
+        self._base = first or 0
+        self.total = 0
+
+    def poll(self) -> int:
+        """Frames dropped since the previous call (0 when unknown)."""
+        if self.sock is None or not self.available:
+            return 0
+        now = dropped(self.sock)
+        if now is None:
+            return 0
+        new = max(0, now - self._base - self.total)
+        self.total += new
+        return new

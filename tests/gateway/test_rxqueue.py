@@ -1,0 +1,61 @@
+"""The receive-queue helpers on a real kernel socket (UDP on loopback: the size and drop
+count options are the socket layer's, the same for a raw CAN socket)."""
+
+from __future__ import annotations
+
+import socket
+from collections.abc import Iterator
+
+import pytest
+
+from gateway.rxqueue import DropWatch, dropped, enlarge, raw_socket
+
+
+@pytest.fixture
+def pair() -> Iterator[tuple[socket.socket, socket.socket]]:
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    tx.connect(rx.getsockname())
+    yield rx, tx
+    rx.close()
+    tx.close()
+
+
+def test_enlarge_reports_what_the_kernel_granted(pair: tuple[socket.socket, ...]) -> None:
+    rx, _ = pair
+    small = enlarge(rx, 4096)
+    assert small == rx.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    assert small >= 4096  # the kernel counts its bookkeeping in (twice the ask)
+    assert enlarge(rx, 65536) > small
+
+
+def test_frames_dropped_from_a_full_queue_are_counted(pair: tuple[socket.socket, ...]) -> None:
+    rx, tx = pair
+    enlarge(rx, 2048)
+    watch = DropWatch(rx)
+    assert watch.available and watch.poll() == 0
+    sent = 300
+    for i in range(sent):
+        tx.send(i.to_bytes(2, "big") * 50)
+    new = watch.poll()
+    rx.setblocking(False)
+    got = []
+    while True:
+        try:
+            got.append(int.from_bytes(rx.recv(200)[:2], "big"))
+        except BlockingIOError:
+            break
+    assert new > 0 and got  # the queue held some and the kernel dropped the rest
+    assert len(got) + new == sent
+    assert got == list(range(len(got)))  # the newest datagrams are the ones dropped
+    assert watch.poll() == 0 and watch.total == new == dropped(rx)
+
+
+def test_a_socket_that_cannot_report_is_not_watched() -> None:
+    class NoSocket:
+        pass
+
+    assert raw_socket(NoSocket()) is None
+    watch = DropWatch(None)
+    assert not watch.available and watch.poll() == 0 and watch.total == 0
