@@ -17,6 +17,8 @@ from typing import TYPE_CHECKING
 import can
 import pytest
 
+from gateway.rxqueue import DropWatch, enlarge, raw_socket
+
 if TYPE_CHECKING:
     from conftest import CandumpLog
 
@@ -91,6 +93,39 @@ def test_cansend_received_by_python_can(vcan_channel: str) -> None:
     assert not msg.is_extended_id
     assert msg.dlc == 4
     assert bytes(msg.data) == bytes.fromhex("DEADBEEF")
+
+
+def test_a_full_receive_queue_counts_its_drops(vcan_channel: str) -> None:
+    """The daemon's `rx_dropped`: a CAN socket that is not read keeps the oldest frames its
+    queue holds and the kernel counts the rest."""
+    sent = 400
+    with _bus(vcan_channel, 0x5A5) as rx, can.Bus(interface="socketcan",
+                                                   channel=vcan_channel) as tx:
+        sock = raw_socket(rx)
+        assert sock is not None
+        enlarge(sock, 1)  # the kernel's minimum: a handful of frames
+        watch = DropWatch(sock)
+        assert watch.available
+        for i in range(sent):
+            msg = can.Message(arbitration_id=0x5A5, is_extended_id=False,
+                              data=i.to_bytes(2, "big"))
+            for _ in range(100):
+                try:
+                    tx.send(msg, timeout=1.0)
+                    break
+                except can.CanError:
+                    time.sleep(0.01)  # the sender's own queue is full: let it drain
+            else:
+                pytest.fail(f"could not send frame {i}")
+        time.sleep(0.2)
+        new = watch.poll()
+        got = []
+        while (msg := rx.recv(0.2)) is not None:
+            got.append(int.from_bytes(msg.data, "big"))
+    assert new > 0 and got, (new, len(got))
+    assert len(got) + new == sent
+    assert got == list(range(len(got)))  # the newest frames are the ones dropped
+    assert watch.poll() == 0
 
 
 def test_python_can_frame_seen_by_candump(candump: CandumpLog, vcan_channel: str) -> None:
