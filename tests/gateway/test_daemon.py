@@ -157,3 +157,35 @@ def test_sigterm_exit_code_and_complete_trace(tmp_path: Path) -> None:
     assert isinstance(last, Decoded) and last.values["TorqueCorrection"] == 0.0
     lines = trace.read_text().splitlines()
     assert lines and all(line.startswith("(") for line in lines)  # no torn last line
+
+
+def test_daemon_sizes_its_receive_queue_and_logs_kernel_drops(
+        caplog: pytest.LogCaptureFixture) -> None:
+    """The SocketCAN wiring, on a UDP socket standing in for the bus's raw socket (the
+    vcan0 tier checks the same on a CAN socket)."""
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    tx.connect(rx.getsockname())
+    bus = can.Bus(interface="virtual", channel=f"quadgw-test-rxq-{os.getpid()}")
+    bus.socket = rx  # type: ignore[attr-defined]  # as python-can's SocketcanBus has it
+    cfg = load_config()
+    cfg = replace(cfg, bus=replace(cfg.bus, rx_buffer_bytes=2048))
+    codec = Codec()
+    core = build_core(cfg, codec, LatestValueStore(RxChecker(codec)),
+                      load_scenario("zebra-bump").route)
+    try:
+        daemon = Daemon(cfg, core, bus, ScaledClock())
+        assert daemon.rx_buffer == rx.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        for _ in range(300):
+            tx.send(bytes(100))
+        with caplog.at_level("WARNING", logger="quadgw.daemon"):
+            daemon._watch_drops()
+            daemon._watch_drops()  # nothing new: nothing logged
+    finally:
+        bus.shutdown()
+        rx.close()
+        tx.close()
+    lines = [r.getMessage() for r in caplog.records if "receive queue overflow" in r.getMessage()]
+    assert len(lines) == 1 and daemon.drops.total > 0
+    assert lines[0].endswith(f"total={daemon.drops.total}")
