@@ -8,7 +8,7 @@ slowly (at most 1 % of a period per cycle), so the inputs are fresh when the cyc
 and the sensor node's clock may drift against ours without a cycle slip. Send errors
 (ENOBUFS, ENETDOWN) are counted and reported as the TX fault; the loop keeps going. On
 SocketCAN the kernel receive queue is enlarged to `bus.rx_buffer_bytes`, and frames the
-kernel still drops from it (the Notifier fell behind) are counted and logged every cycle.
+kernel still drops from it (the Notifier fell behind) are counted every cycle and logged.
 SIGTERM / SIGINT: a final zero
 correction frame, traces flushed, bus closed, exit 0. Under systemd it notifies READY and
 pings the watchdog every half interval.
