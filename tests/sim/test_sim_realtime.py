@@ -76,15 +76,23 @@ def test_loop_restarts_with_continuing_counters(params: PlantParams) -> None:
 
 
 def test_stop_event_ends_a_loop(params: PlantParams) -> None:
-    (plant,) = buses(1)
+    plant, mon = buses(2)
     stop = threading.Event()
-    threading.Timer(0.3, stop.set).start()
+    first: list[float] = []
+
+    def stop_later() -> None:  # 0.3 s into the loop (the warm-up sends nothing)
+        if mon.recv(30.0) is not None:
+            first.append(time.monotonic())
+        time.sleep(0.3)
+        stop.set()
+
+    threading.Thread(target=stop_later, daemon=True).start()
     try:
-        t0 = time.monotonic()
         stats = run_realtime(params, load_scenario("step"), plant, loop=True, stop=stop)
-        assert time.monotonic() - t0 < 2.0
+        assert first and time.monotonic() - first[0] < 2.0
     finally:
         plant.shutdown()
+        mon.shutdown()
     assert 0.1 < stats.sim_s < 2.0
 
 
