@@ -8,7 +8,9 @@ slowly (at most 1 % of a period per cycle), so the inputs are fresh when the cyc
 and the sensor node's clock may drift against ours without a cycle slip. Send errors
 (ENOBUFS, ENETDOWN) are counted and reported as the TX fault; the loop keeps going. On
 SocketCAN the kernel receive queue is enlarged to `bus.rx_buffer_bytes`, and frames the
-kernel still drops from it (the Notifier fell behind) are counted every cycle and logged.
+kernel still drops from it (the Notifier fell behind) are counted every cycle and logged;
+a frame is stored as received when its kernel timestamp says, so one read late behind a
+backlog is as stale as it is (the phase alignment follows the time it was read).
 SIGTERM / SIGINT: a final zero
 correction frame, traces flushed, bus closed, exit 0. Under systemd it notifies READY and
 pings the watchdog every half interval.
@@ -32,7 +34,7 @@ from gateway.codec import Codec, RxChecker
 from gateway.config import GatewayConfig, load_config
 from gateway.core import GatewayCore
 from gateway.route import RouteMap
-from gateway.rxqueue import DropWatch, enlarge, raw_socket
+from gateway.rxqueue import DropWatch, enlarge, queue_wait, raw_socket
 from gateway.safety import FaultBit
 from gateway.schema import ConfigError
 from gateway.sdnotify import Notifier
@@ -126,7 +128,7 @@ class Daemon:
         period = self.core.period
         target = self.cfg.loop.phase_margin_ms / 1000.0
         # phase of the frame's arrival within the period, relative to the next deadline
-        offset = (rate.next_t - sample.rx_time) % period
+        offset = (rate.next_t - sample.read_time) % period
         error = (offset - target + period / 2) % period - period / 2
         if self._aligned:
             rate.shift(-error * 0.1, 0.01 * period)
@@ -137,8 +139,10 @@ class Daemon:
     def run(self, duration: float | None = None) -> int:
         """Run until stopped (or `duration` scaled seconds); return the exit code."""
         store = self.core.store
+        scale = self.clock.scale
         listener = RxListener(store, self.clock.now,
-                              tap=self.recorder.record if self.recorder is not None else None)
+                              tap=self.recorder.record if self.recorder is not None else None,
+                              waited=lambda msg: queue_wait(msg, scale))
         notifier = can.Notifier(self.bus, [listener], timeout=0.05)
         notify = Notifier()
         rate = RateKeeper(self.clock, self.core.period, self.cfg.loop.max_lag_periods)

@@ -11,18 +11,34 @@ from __future__ import annotations
 
 import socket
 import struct
+import time
 from typing import Any
+
+import can
 
 # Linux socket options (asm-generic/socket.h); the socket module may lack the names.
 SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 SO_MEMINFO = getattr(socket, "SO_MEMINFO", 55)
 _MEMINFO_FIELDS = 9  # SK_MEMINFO_VARS; the last one, SK_MEMINFO_DROPS, is the drop count
+# A longer wait than this is not a queue (a 2 MiB queue holds under a second of a full
+# 1 Mbit/s bus) but a frame stamped on another clock, or a wall-clock step: taken as 0.
+MAX_PLAUSIBLE_WAIT_S = 10.0
 
 
 def raw_socket(bus: Any) -> socket.socket | None:
     """The kernel socket behind a python-can SocketCAN bus (None for other interfaces)."""
     sock = getattr(bus, "socket", None)
     return sock if isinstance(sock, socket.socket) else None
+
+
+def queue_wait(msg: can.Message, scale: float = 1.0,
+               wall: float | None = None) -> float:
+    """How long `msg` waited between its receive timestamp (the kernel's, on SocketCAN; the
+    sender's, on python-can's virtual bus) and now, in scaled s; 0 when not plausible."""
+    waited = (time.time() if wall is None else wall) - msg.timestamp
+    if msg.timestamp <= 0 or not 0.0 < waited <= MAX_PLAUSIBLE_WAIT_S:
+        return 0.0
+    return waited / scale
 
 
 def enlarge(sock: socket.socket, want_bytes: int) -> int:

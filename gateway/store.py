@@ -1,6 +1,8 @@
 """Receive side: a python-can listener that checks every frame into a latest-value store.
 
-The store keeps, per message name, the last good value with its receive time, and whether
+The store keeps, per message name, the last good value with its receive time (when the
+frame reached the gateway's socket: a frame that waited in the kernel's receive queue
+behind a backlog is that much older, and may be stale when it is read), and whether
 a bad frame of that message (wrong DLC, bad CRC, wrong counter, value out of range) has
 arrived since the control loop last looked. Freshness comes from the message table's
 timeouts. Thread safe: the listener runs in python-can's Notifier thread (real time) or
@@ -25,10 +27,12 @@ _LOG = logging.getLogger("quadgw.rx")
 
 @dataclass(frozen=True)
 class Sample:
-    """The last good value of a message and when it arrived (scaled time)."""
+    """The last good value of a message, when it arrived and when the listener stored it
+    (scaled time; the two differ by the time the frame waited in the receive queue)."""
 
     decoded: Decoded
     rx_time: float
+    read_time: float
 
 
 class LatestValueStore:
@@ -41,12 +45,14 @@ class LatestValueStore:
         self._bad: dict[str, FrameError] = {}
         self._seq: dict[str, int] = {}
 
-    def put(self, msg: can.Message, now: float) -> Decoded | BadFrame:
-        """Check `msg` received at `now` and store it; never raises."""
+    def put(self, msg: can.Message, now: float, waited: float = 0.0) -> Decoded | BadFrame:
+        """Check `msg`, read at `now` after `waited` in the receive queue, and store it as
+        received at `now - waited`; never raises."""
+        rx_time = now - waited
         with self._lock:
-            result = self.checker.check(msg, now)
+            result = self.checker.check(msg, rx_time)
             if isinstance(result, Decoded):
-                self._latest[result.name] = Sample(result, now)
+                self._latest[result.name] = Sample(result, rx_time, now)
                 self._seq[result.name] = self._seq.get(result.name, 0) + 1
             elif result.name is not None:
                 self._bad[result.name] = result.kind
@@ -76,11 +82,15 @@ class LatestValueStore:
 
 
 class RxListener(can.Listener):
-    """Feeds the store from a python-can Notifier; survives errors in its thread."""
+    """Feeds the store from a python-can Notifier; survives errors in its thread.
+
+    `waited(msg)`, when given, is how long the frame waited in the receive queue before
+    the Notifier read it (scaled s; see `gateway.rxqueue.queue_wait`)."""
 
     def __init__(self, store: LatestValueStore, now: Callable[[], float],
-                 tap: Callable[[can.Message], None] | None = None) -> None:
-        self.store, self.now, self.tap = store, now, tap
+                 tap: Callable[[can.Message], None] | None = None,
+                 waited: Callable[[can.Message], float] | None = None) -> None:
+        self.store, self.now, self.tap, self.waited = store, now, tap, waited
         self.errors = 0
         self._rlog = RateLimitedLog(_LOG)
 
@@ -89,7 +99,7 @@ class RxListener(can.Listener):
         try:
             if self.tap is not None:
                 self.tap(msg)
-            self.store.put(msg, self.now())
+            self.store.put(msg, self.now(), self.waited(msg) if self.waited else 0.0)
         except Exception as exc:  # never let the Notifier thread die
             self.errors += 1
             self._rlog.warning("listener", "receive error", error=exc, count=self.errors)

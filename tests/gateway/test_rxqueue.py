@@ -6,9 +6,10 @@ from __future__ import annotations
 import socket
 from collections.abc import Iterator
 
+import can
 import pytest
 
-from gateway.rxqueue import DropWatch, dropped, enlarge, raw_socket
+from gateway.rxqueue import DropWatch, dropped, enlarge, queue_wait, raw_socket
 
 
 @pytest.fixture
@@ -59,3 +60,14 @@ def test_a_socket_that_cannot_report_is_not_watched() -> None:
     assert raw_socket(NoSocket()) is None
     watch = DropWatch(None)
     assert not watch.available and watch.poll() == 0 and watch.total == 0
+
+
+@pytest.mark.parametrize(("stamp", "scale", "wait"), [
+    (999.8, 1.0, 0.2), (999.8, 10.0, 0.02),  # waited 0.2 s (wall), in the loop's clock
+    (1000.5, 1.0, 0.0),  # stamped after now: a wall-clock step, taken as no wait
+    (0.0, 1.0, 0.0),  # no timestamp
+    (900.0, 1.0, 0.0),  # 100 s is no queue: another clock or a step, taken as no wait
+])
+def test_queue_wait_from_the_receive_timestamp(stamp: float, scale: float, wait: float) -> None:
+    msg = can.Message(arbitration_id=0x200, data=bytes(8), timestamp=stamp)
+    assert queue_wait(msg, scale, wall=1000.0) == pytest.approx(wait)

@@ -26,9 +26,9 @@ def test_good_frame_is_stored_with_its_receive_time() -> None:
     res = store.put(frame(WS, timestamp=9.0), 1.0)
     assert isinstance(res, Decoded) and res.timestamp == 1.0
     sample = store.get(WS)
-    assert sample == Sample(res, 1.0) and store.seq(WS) == 1
+    assert sample == Sample(res, 1.0, 1.0) and store.seq(WS) == 1
     store.put(frame(WS), 1.01)
-    assert store.seq(WS) == 2 and store.get(WS) == Sample(store.get(WS).decoded, 1.01)  # type: ignore[union-attr]
+    assert store.seq(WS) == 2 and store.get(WS) == Sample(store.get(WS).decoded, 1.01, 1.01)  # type: ignore[union-attr]
     assert store.take_bad() == {}
 
 
@@ -40,6 +40,16 @@ def test_freshness_boundary_is_the_table_timeout() -> None:
     assert not store.fresh("SuspensionTravel", 0.0)
     store.put(frame(WS), 10.0)  # the age counts, not the time
     assert store.fresh(WS, 10.0 + TIMEOUT) and not store.fresh(WS, 10.0 + 2 * TIMEOUT)
+
+
+def test_a_frame_that_waited_in_the_queue_is_as_old_as_its_arrival() -> None:
+    store = _store()
+    res = store.put(frame(WS), 1.0, waited=2 * TIMEOUT)  # read late behind a backlog
+    assert isinstance(res, Decoded) and res.timestamp == 1.0 - 2 * TIMEOUT
+    assert store.get(WS) == Sample(res, 1.0 - 2 * TIMEOUT, 1.0)
+    assert not store.fresh(WS, 1.0)  # stale when read: no control on it
+    store.put(frame(WS), 1.01, waited=0.5 * TIMEOUT)
+    assert store.fresh(WS, 1.01) and not store.fresh(WS, 1.01 + 0.6 * TIMEOUT)
 
 
 def test_bad_frame_flags_the_message_until_taken_and_keeps_the_last_good_value() -> None:
@@ -92,6 +102,8 @@ def test_listener_stores_and_taps() -> None:
     assert tapped == [msg] and store.get(WS).rx_time == 4.0  # type: ignore[union-attr]
     RxListener(store, lambda: 5.0).on_message_received(msg)  # no tap
     assert store.get(WS).rx_time == 5.0  # type: ignore[union-attr]
+    RxListener(store, lambda: 6.0, waited=lambda m: 0.25).on_message_received(msg)
+    assert store.get(WS) == Sample(store.get(WS).decoded, 5.75, 6.0)  # type: ignore[union-attr]
     assert listener.errors == 0
 
 
