@@ -160,13 +160,10 @@ def test_sigterm_exit_code_and_complete_trace(tmp_path: Path) -> None:
 
 
 def test_daemon_sizes_its_receive_queue_and_logs_kernel_drops(
-        caplog: pytest.LogCaptureFixture) -> None:
+        caplog: pytest.LogCaptureFixture, udp_pair: tuple[socket.socket, ...]) -> None:
     """The SocketCAN wiring, on a UDP socket standing in for the bus's raw socket (the
     vcan0 tier checks the same on a CAN socket)."""
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rx.bind(("127.0.0.1", 0))
-    tx.connect(rx.getsockname())
+    rx, tx = udp_pair
     bus = can.Bus(interface="virtual", channel=f"quadgw-test-rxq-{os.getpid()}")
     bus.socket = rx  # type: ignore[attr-defined]  # as python-can's SocketcanBus has it
     cfg = load_config()
@@ -184,8 +181,6 @@ def test_daemon_sizes_its_receive_queue_and_logs_kernel_drops(
             daemon._watch_drops()  # nothing new: nothing logged
     finally:
         bus.shutdown()
-        rx.close()
-        tx.close()
     lines = [r.getMessage() for r in caplog.records if "receive queue overflow" in r.getMessage()]
     assert len(lines) == 1 and daemon.drops.total > 0
     assert lines[0].endswith(f"total={daemon.drops.total}")

@@ -4,7 +4,6 @@ count options are the socket layer's, the same for a raw CAN socket)."""
 from __future__ import annotations
 
 import socket
-from collections.abc import Iterator
 
 import can
 import pytest
@@ -12,27 +11,16 @@ import pytest
 from gateway.rxqueue import DropWatch, dropped, enlarge, queue_wait, raw_socket
 
 
-@pytest.fixture
-def pair() -> Iterator[tuple[socket.socket, socket.socket]]:
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rx.bind(("127.0.0.1", 0))
-    tx.connect(rx.getsockname())
-    yield rx, tx
-    rx.close()
-    tx.close()
-
-
-def test_enlarge_reports_what_the_kernel_granted(pair: tuple[socket.socket, ...]) -> None:
-    rx, _ = pair
+def test_enlarge_reports_what_the_kernel_granted(udp_pair: tuple[socket.socket, ...]) -> None:
+    rx, _ = udp_pair
     small = enlarge(rx, 4096)
     assert small == rx.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
     assert small >= 4096  # the kernel counts its bookkeeping in (twice the ask)
     assert enlarge(rx, 65536) > small
 
 
-def test_frames_dropped_from_a_full_queue_are_counted(pair: tuple[socket.socket, ...]) -> None:
-    rx, tx = pair
+def test_frames_dropped_from_a_full_queue_are_counted(udp_pair: tuple[socket.socket, ...]) -> None:
+    rx, tx = udp_pair
     enlarge(rx, 2048)
     watch = DropWatch(rx)
     assert watch.available and watch.poll() == 0
