@@ -296,12 +296,12 @@ def test_cangen_flood(bench: VcanBench) -> None:
         bench.note(f"{text}; from the first of those: {r.text(bench)}")
         check_zero_within_one_period(bench, r)
         bits = [int(b) for b in re.findall(r" faults bits=(\d+) ", r.log)]
-        # a frame the kernel dropped never reaches the checks: the queue must hold the flood
-        assert "receive queue overflow" not in r.log, r.log[-2000:]
         assert any(b & int(NEEDED[faulting[0].can_id]) for b in bits), r.log[-2000:]
     else:
         bench.note(f"{text}: no fault expected from it")
-        assert "receive queue overflow" not in log_since(bench, log_from)
+    # a frame the kernel dropped never reaches the checks: the queue must hold the flood
+    log = log_since(bench, log_from)
+    assert "receive queue overflow" not in log, log[-2000:]
     bench.check_alive()
     ready(bench)  # and it goes on controlling
 
