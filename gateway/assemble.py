@@ -6,16 +6,16 @@ from dataclasses import replace
 
 import numpy as np
 
-from gateway.codec import Codec
+from gateway.common.codec import Codec
+from gateway.common.envelope import envelope
+from gateway.common.route import RouteMap
 from gateway.config import GatewayConfig
 from gateway.controller import NmpcController, ZeroController
 from gateway.core import Controller, GatewayCore
 from gateway.estimator import Estimator
 from gateway.localisation import Localiser
 from gateway.preview import PreviewSampler
-from gateway.route import RouteMap
 from gateway.store import LatestValueStore
-from sim.road import envelope
 
 
 def make_controller(cfg: GatewayConfig, period: float) -> Controller:

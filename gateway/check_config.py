@@ -9,7 +9,7 @@ from typing import Any
 def add_subparser(sub: Any) -> None:
     """Register the `check-config` subcommand."""
     p = sub.add_parser(
-        "check-config", help="validate a gateway configuration file",
+        "check-config",
         description="Read and validate FILE exactly as `quadgw run` does at start-up. Prints "
                     "'OK: FILE' and exits 0, or one line naming the file, the key and what was "
                     "expected, and exits 2.")

@@ -1,7 +1,10 @@
 """`quadgw`: one console script, one subcommand per capability.
 
-Each capability module exposes `add_subparser(subparsers)` (the cantools style), so that
-`quadgw --help` lists exactly what exists. Heavy imports happen inside the handlers.
+Each capability module exposes `add_subparser(subparsers)` (the cantools style). The table
+below names every command, its module and its one-line help, so `quadgw --help` lists them
+all without importing any: a command's module is imported only when that command runs, so
+`quadgw run` never loads the plant or the offline tools, and a tool that fails to import
+cannot stop the daemon from starting.
 """
 
 from __future__ import annotations
@@ -10,27 +13,57 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+from importlib import metadata
+from typing import Any
 
-from gateway.schema import ConfigError
+from gateway.common.schema import ConfigError
 
-# Modules contributing subcommands, in the order `--help` lists them.
-_SUBCOMMAND_MODULES = (
-    "gateway.daemon",
-    "sim.cli",
-    "gateway.demo",
-    "gateway.bound",
-    "gateway.analyze",
-    "gateway.logcmd",
-    "gateway.bench",
-    "gateway.check_config",
-    "gateway.tune",
-    "gateway.sweep",
-    "gateway.paper_study",
+# (command, module, one-line help), in the order `--help` lists them.
+COMMANDS: tuple[tuple[str, str, str], ...] = (
+    ("run", "gateway.daemon",
+     "run the gateway daemon on a CAN bus (the program that runs in the car)"),
+    ("check-config", "gateway.check_config", "validate a gateway configuration file"),
+    ("plant", "sim.cli", "run the virtual quadricycle plant on a CAN bus"),
+    ("demo", "gateway.tools.demo",
+     "closed-loop demo: passive vs NMPC vs the physical bound (lockstep)"),
+    ("bound", "gateway.tools.bound",
+     "the best reduction any controller with this actuator could reach"),
+    ("analyze", "gateway.tools.analyze_cmd",
+     "comfort KPIs of one trace, or of a passive and a controlled trace"),
+    ("log", "gateway.tools.logcmd", "record every CAN frame of a channel to a trace file"),
+    ("bench", "gateway.tools.bench", "speed figures: solver, sim, latency"),
+    ("tune", "gateway.tools.tune",
+     "brute-force NMPC weight tuning (paper eq 49) in parallel or on Dask"),
+    ("sweep", "gateway.tools.sweep",
+     "sensitivity of the KPI reductions to plant parameters (paper Section 5)"),
+    ("study", "gateway.tools.study",
+     "offline research studies against the paper (the SUV of Table 1)"),
 )
+_HELP = {name: text for name, _, text in COMMANDS}
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full argument parser with every available subcommand."""
+class _Subparsers:
+    """The subparsers action as a command module sees it: the table supplies the help."""
+
+    def __init__(self, action: Any) -> None:
+        self._action = action
+
+    def add_parser(self, name: str, **kwargs: Any) -> argparse.ArgumentParser:
+        kwargs.setdefault("help", _HELP[name])
+        parser: argparse.ArgumentParser = self._action.add_parser(name, **kwargs)
+        return parser
+
+
+def version() -> str:
+    """The installed package's version, or 'unknown' when run from a bare checkout."""
+    try:
+        return metadata.version("quadgw")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser; only `command`'s module is imported, the rest are placeholders."""
     parser = argparse.ArgumentParser(
         prog="quadgw",
         description="CAN-bus comfort gateway for an electric quadricycle: a road-preview NMPC "
@@ -38,17 +71,34 @@ def build_parser() -> argparse.ArgumentParser:
                     "torque, a virtual CAN plant to test it without hardware, and tools to "
                     "record and analyse the CAN traces.",
         epilog="Run `quadgw COMMAND --help` for the options of a command.")
+    parser.add_argument("--version", action="version", version=f"quadgw {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name in _SUBCOMMAND_MODULES:
-        module = importlib.import_module(name)
-        module.add_subparser(sub)
+    for name, module, text in COMMANDS:
+        if name == command:
+            importlib.import_module(module).add_subparser(_Subparsers(sub))
+        else:
+            sub.add_parser(name, help=text, add_help=False)
     return parser
+
+
+def _command_of(argv: Sequence[str]) -> str | None:
+    """The first positional argument, if it names a command."""
+    for arg in argv:
+        if not arg.startswith("-"):
+            return arg if arg in _HELP else None
+    return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the process exit code (2 for configuration errors)."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args_in = list(sys.argv[1:] if argv is None else argv)
+    command = _command_of(args_in)
+    try:
+        parser = build_parser(command)
+    except ImportError as exc:
+        print(f"quadgw: the command '{command}' cannot start: {exc}", file=sys.stderr)
+        return 2
+    args = parser.parse_args(args_in)
     try:
         return int(args.func(args) or 0)
     except ConfigError as exc:

@@ -10,10 +10,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from gateway.schema import ConfigError, load_dataclass, read_yaml, rng
+from gateway.common.envelope import EnvelopeParams
+from gateway.common.schema import ConfigError, load_dataclass, read_yaml, rng
 from nmpc.model import ModelParams
 from nmpc.ocp import NmpcSettings
-from sim.params import EnvelopeParams
 
 DEFAULT_CONFIG = Path(__file__).with_name("default.yaml")
 

@@ -2,7 +2,7 @@
 
 `GatewayCore.cycle(now)` is the whole per-period job, free of threads and sockets, so the
 same code runs in the real-time daemon (`gateway.daemon`) and in the lockstep harness
-(`gateway.lockstep`). It calls the estimator, localiser, preview sampler, controller and
+(`gateway.tools.lockstep`). It calls the estimator, localiser, preview sampler, controller and
 safety layer as separate modules, and returns the frames to send.
 """
 
@@ -16,11 +16,11 @@ from typing import Protocol
 import can
 import numpy as np
 
-from gateway.codec import Codec, FrameError
+from gateway.common.codec import Codec, FrameError
+from gateway.common.log import RateLimitedLog
 from gateway.config import GatewayConfig
 from gateway.estimator import Estimate, Estimator, Measurements
 from gateway.localisation import GpsFix, Localisation, Localiser
-from gateway.log import RateLimitedLog
 from gateway.preview import PreviewSampler
 from gateway.safety import (
     FaultBit,

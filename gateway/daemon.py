@@ -23,20 +23,21 @@ import logging
 import signal
 import threading
 import time
-from dataclasses import replace
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import Any
 
 import can
 
-from gateway import log as glog
-from gateway.clock import GcWatch, RateKeeper, RateStats, ScaledClock, freeze_heap
-from gateway.codec import Codec, RxChecker
+from gateway.common import log as glog
+from gateway.common.clock import GcWatch, RateKeeper, RateStats, ScaledClock, freeze_heap
+from gateway.common.codec import Codec, RxChecker
+from gateway.common.route import RouteMap
+from gateway.common.schema import ConfigError
 from gateway.config import GatewayConfig, load_config
 from gateway.core import GatewayCore
-from gateway.route import RouteMap
 from gateway.rxqueue import DropWatch, enlarge, queue_wait, raw_socket
 from gateway.safety import FaultBit
-from gateway.schema import ConfigError
 from gateway.sdnotify import Notifier
 from gateway.store import LatestValueStore, RxListener
 
@@ -76,20 +77,29 @@ def load_route(cfg: GatewayConfig, source: str) -> RouteMap:
         raise ConfigError(source, "route.map", f"a readable route map ({exc})") from exc
 
 
+@dataclass(frozen=True)
+class CycleTiming:
+    """What an observer of the loop (a benchmark) is told after each cycle (scaled s)."""
+
+    deadline: float
+    woke: float
+    done: float
+    stats: RateStats
+
+
 class Daemon:
     """The real-time gateway: bus, listener, loop, safety, notifications, trace."""
 
     def __init__(self, cfg: GatewayConfig, core: GatewayCore, bus: can.BusABC,
-                 clock: ScaledClock, recorder: Any = None) -> None:
+                 clock: ScaledClock, recorder: Any = None,
+                 on_cycle: Callable[[CycleTiming], None] | None = None) -> None:
         self.cfg, self.core, self.bus, self.clock = cfg, core, bus, clock
         self.recorder = recorder
+        self.on_cycle = on_cycle
         self.stop_event = threading.Event()
-        self.probe: Any = None  # called (deadline, done) after every cycle (benchmarks)
         self.tx_errors = 0
         self._tx_failed = False
         self._aligned = False
-        self.rate_now = 0.0
-        self.rate_stats = RateStats()
         sock = raw_socket(bus)
         self.rx_buffer = (enlarge(sock, cfg.bus.rx_buffer_bytes)
                           if sock is not None and cfg.bus.rx_buffer_bytes else None)
@@ -160,7 +170,7 @@ class Daemon:
             with gc_watch:
                 while not self.stop_event.is_set():
                     deadline = rate.wait()
-                    self.rate_now = self.clock.now()
+                    woke = self.clock.now()
                     extra = FaultBit.OVERRUN if rate.lagging else FaultBit.NONE
                     if self._tx_failed:
                         extra |= FaultBit.TX
@@ -170,8 +180,8 @@ class Daemon:
                     self._watch_drops()
                     if self.cfg.loop.phase_align:
                         self._follow_phase(rate, deadline)
-                    if self.probe is not None:
-                        self.probe(deadline, self.clock.now())
+                    if self.on_cycle is not None:
+                        self.on_cycle(CycleTiming(deadline, woke, self.clock.now(), rate.stats))
                     if watchdog_every and time.monotonic() - last_ping >= watchdog_every:
                         notify.watchdog()
                         last_ping = time.monotonic()
@@ -195,7 +205,6 @@ class Daemon:
                               rx_dropped=self.drops.total,
                               listener_errors=listener.errors, gc_pauses=gc_watch.pauses,
                               gc_max_ms=gc_watch.max_s * 1e3))
-        self.rate_stats = rate.stats
         return 0
 
 
@@ -210,7 +219,7 @@ def _stamped(msg: can.Message) -> can.Message:
 def add_subparser(sub: Any) -> None:
     """Register the `run` subcommand."""
     p = sub.add_parser(
-        "run", help="run the gateway daemon on a CAN bus (the program that runs in the car)",
+        "run",
         description="Run the comfort gateway: receive wheel-speed, suspension, GPS, torque "
                     "request and inverter frames, estimate, localise on the route map, "
                     "preview the road, solve the NMPC and send the torque correction at the "

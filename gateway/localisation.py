@@ -18,8 +18,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from gateway.common.route import RouteMap
 from gateway.config import RouteConfig
-from gateway.route import RouteMap
 
 
 @dataclass(frozen=True)

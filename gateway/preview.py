@@ -14,13 +14,14 @@ from collections.abc import Callable
 
 import numpy as np
 
-from gateway.route import RouteMap
+from gateway.common.envelope import ROAD_ROWS
+from gateway.common.route import RouteMap
 
 EnvelopeFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 class PreviewSampler:
-    """Fixed-shape preview array (n_nodes, 8): w at FL, FR, RL, RR then tan(beta) likewise.
+    """Fixed-shape preview array (n_nodes, ROAD_ROWS): w at FL, FR, RL, RR then tan(beta) likewise.
 
     The enveloped tracks are resampled once onto a uniform grid, so each cycle is a single
     vectorised linear interpolation for all wheels and both quantities.
@@ -37,14 +38,14 @@ class PreviewSampler:
         # table[:, c] for the preview's columns: w FL, FR, RL, RR, tan(beta) FL, FR, RL, RR
         cols = (w_l, w_r, w_l, w_r, tb_l, tb_r, tb_l, tb_r)
         self._table = np.column_stack([np.interp(grid, stations, c) for c in cols])
-        self._cols = np.arange(8)
+        self._cols = np.arange(ROAD_ROWS)
         self.offsets = np.array([a, a, -b, -b] * 2)
         self.node_times = np.asarray(node_times, dtype=float)
 
     @property
     def shape(self) -> tuple[int, int]:
         """The shape of every preview array."""
-        return (self.node_times.size, 8)
+        return (self.node_times.size, ROAD_ROWS)
 
     def sample(self, station: float, speed: float) -> np.ndarray:
         """Preview for the vehicle at `station` moving at `speed` (a fresh array)."""

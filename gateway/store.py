@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import can
 
-from gateway.codec import BadFrame, Decoded, FrameError, RxChecker
-from gateway.log import RateLimitedLog
+from gateway.common.codec import BadFrame, Decoded, FrameError, RxChecker
+from gateway.common.log import RateLimitedLog
 
 _LOG = logging.getLogger("quadgw.rx")
 

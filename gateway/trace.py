@@ -20,7 +20,7 @@ from pathlib import Path
 import can
 from can.io.generic import TextIOMessageWriter
 
-from gateway.log import RateLimitedLog, kv
+from gateway.common.log import RateLimitedLog, kv
 
 _LOG = logging.getLogger("quadgw.trace")
 

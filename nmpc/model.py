@@ -40,7 +40,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from gateway.schema import rng
+from gateway.common.schema import rng
 
 FloatArray = NDArray[np.float64]
 

@@ -43,7 +43,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from gateway.schema import rng
+from gateway.common.schema import rng
 from nmpc.model import N_STATES, ModelParams, body_accel, drag, dynamics, rolling_resistance
 
 FloatArray = NDArray[np.float64]

@@ -2,24 +2,17 @@
 
 At construction the residual r(U, p) of `nmpc.ocp` (integration through the powertrain
 delay, then the horizon) is built as CasADi SX, together with H = J'J and g = J'r, and
-compiled to C through `gateway.casadi_build.compiled`; the box QP of each Gauss-Newton
+compiled to C through `gateway.common.casadi_build.compiled`; the box QP of each Gauss-Newton
 step is a CasADi conic built once. Both are evaluated through CasADi function buffers
 over preallocated numpy arrays, so a call allocates no DM. Each `solve` shifts the
 previous solution onto the new grid, runs `iterations` Gauss-Newton steps (1 by
 default: the real-time iteration) and returns the first correction.
 
-QP plugin. Measured on this machine (2 cores, shared with other jobs, load ~2) with
-`nmpc.bench.bench_solver` over 200 closed-loop cases of the 30 km/h bump run, whole RTI
-step including Python (median / p99 / max, ms), and the QP alone (median, ms):
-
-    daqp     0.18 / 0.34 / 0.8    QP 0.006   exact (cost gap to ipopt 0.0 %)
-    osqp     0.23 / 0.38 / 0.8    QP 0.017   ADMM at 1e-7: gap 9 % on near-zero costs
-    qpoases  0.27 / 0.50 / 0.9    QP 0.027   exact; prints its banner on construction
-    hpipm    0.39 / 0.57 / 1.2    QP 0.017   stale through a buffer: ordinary call, slower
-
-daqp (dual active set, exact on a box QP, silent) is the default. ipopt on the same OCPs
-(`nmpc.reference`): median 9 ms, p99 17 ms. The problem is nearly linear-quadratic in
-the corrections, so one Gauss-Newton step lands on the optimum to ~1e-13 in cost.
+QP plugin: daqp (dual active set, exact on a box QP, silent) is the default; osqp
+(ADMM, inexact on near-zero costs), qpoases (prints a banner) and hpipm (stale through a
+function buffer, so called the ordinary way) are accepted. The problem is nearly
+linear-quadratic in the corrections, so one Gauss-Newton step lands close to the optimum.
+`quadgw bench solver --json` measures the step against a full ipopt solve in the same run.
 
 Failures never raise: a non-finite input or output, a QP failure, an exception or a solve
 over `budget_ms` give correction 0 with ok False and a status naming the reason, reset
@@ -41,7 +34,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gateway.casadi_build import compiled
+from gateway.common.casadi_build import compiled
+from gateway.common.envelope import ROAD_ROWS
 from nmpc.model import ModelParams, steady_state
 from nmpc.ocp import (
     NmpcSettings,
@@ -213,7 +207,7 @@ class RtiController:
 
     @property
     def preview_shape(self) -> tuple[int, int]:
-        return (len(self._times), 8)
+        return (len(self._times), ROAD_ROWS)
 
     @property
     def n_pending(self) -> int:

@@ -17,7 +17,7 @@ def add_subparser(subparsers: Any) -> None:
     from sim.scenario import list_scenarios
 
     p = subparsers.add_parser(
-        "plant", help="run the virtual quadricycle plant on a CAN bus",
+        "plant",
         description="Simulate the quadricycle behind the bus: the VCU torque request, the "
                     "inverter (which adds the gateway's torque correction while it is fresh, "
                     "valid and active), wheel-speed, suspension-travel, IMU and RTK-GPS "
@@ -63,8 +63,8 @@ def run(args: argparse.Namespace) -> int:
     """Handler of `quadgw plant`; returns the exit code."""
     import can
 
-    from gateway import log
-    from gateway.schema import ConfigError
+    from gateway.common import log
+    from gateway.common.schema import ConfigError
     from sim.params import load_params, load_preset
     from sim.realtime import run_realtime
     from sim.scenario import load_scenario

@@ -18,7 +18,7 @@ import can
 import numpy as np
 from numpy.typing import NDArray
 
-from gateway.codec import BadFrame, Codec, Decoded, RxChecker
+from gateway.common.codec import BadFrame, Codec, Decoded, RxChecker
 from sim.params import PlantParams
 
 CORRECTION_MSG = "GW_TorqueCorrection"

@@ -20,10 +20,10 @@ import can
 import numpy as np
 from numpy.typing import NDArray
 
-from gateway.codec import Codec
-from gateway.e2e import next_counter
-from gateway.log import RateLimitedLog
-from gateway.messages import MessageSpec
+from gateway.common.codec import Codec
+from gateway.common.e2e import next_counter
+from gateway.common.log import RateLimitedLog
+from gateway.common.messages import MessageSpec
 from sim import vehicle as veh
 from sim.inverter import Inverter
 from sim.params import PlantParams

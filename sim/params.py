@@ -1,7 +1,7 @@
 """Plant parameters: one YAML file (`sim/plant_default.yaml`) read into frozen dataclasses.
 
 Every number the plant uses lives in the YAML file with its source; this module only
-declares the keys, types and ranges (checked by `gateway.schema.load_dataclass`) and a few
+declares the keys, types and ranges (checked by `gateway.common.schema.load_dataclass`) and a few
 cross-field checks. Symbols follow Stano et al. 2024, Section 3.2 (eqs 5-27).
 """
 
@@ -11,7 +11,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from gateway.schema import ConfigError, load_dataclass, read_yaml, rng
+from gateway.common.envelope import EnvelopeParams
+from gateway.common.schema import ConfigError, load_dataclass, read_yaml, rng
 
 DEFAULT_PARAMS = Path(__file__).with_name("plant_default.yaml")
 PRESET_DIR = Path(__file__).with_name("presets")
@@ -151,17 +152,6 @@ class ResistanceParams:
     rolling_f2_s2_m2: float = field(metadata=rng(0.0, 1e-3))
     rolling_speed_eps_m_s: float = field(metadata=rng(1e-3, 5.0))
     gravity_m_s2: float = field(metadata=rng(9.7, 9.9))
-
-
-@dataclass(frozen=True)
-class EnvelopeParams:
-    """Two-cam tandem elliptical enveloping model (eqs 1-4) and its precomputation grid."""
-
-    half_length_m: float = field(metadata=rng(0.01, 1.0))
-    half_height_m: float = field(metadata=rng(0.01, 1.0))
-    shape: float = field(metadata=rng(1.0, 10.0))
-    cam_spacing_m: float = field(metadata=rng(1e-3, 1.0))
-    grid_m: float = field(metadata=rng(1e-4, 0.05))
 
 
 @dataclass(frozen=True)

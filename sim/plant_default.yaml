@@ -112,7 +112,7 @@ envelope:
 integration:
   step_s: 0.01          # [E] one compiled call advances 10 ms (the shortest DBC period)
   substeps: 10          # [E] 1 ms RK4 substeps
-  compile: true         # [E] compile the step to C (gateway/casadi_build.py)
+  compile: true         # [E] compile the step to C (gateway/common/casadi_build.py)
 
 sensors:
   wheel_speed:

@@ -20,9 +20,9 @@ from pathlib import Path
 
 import can
 
-from gateway.clock import freeze_heap
-from gateway.codec import Codec
-from gateway.log import RateLimitedLog
+from gateway.common.clock import freeze_heap
+from gateway.common.codec import Codec
+from gateway.common.log import RateLimitedLog
 from sim.node import PlantNode
 from sim.params import PlantParams
 from sim.scenario import Scenario

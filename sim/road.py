@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gateway.schema import ConfigError
-from sim.params import EnvelopeParams
+from gateway.common.envelope import EnvelopeParams, envelope
+from gateway.common.schema import ConfigError
 
 FloatArray = NDArray[np.float64]
 
@@ -201,58 +201,6 @@ def _first_content_line(lines: list[str]) -> int:
         if raw.strip() and not raw.strip().startswith("#"):
             return lineno
     return 0
-
-
-def cam_profile(x: FloatArray, params: EnvelopeParams) -> FloatArray:
-    """Eq 3: depth d(x_e) of the cam's lower boundary below its centre, |x_e| <= a_c."""
-    a, b, c = params.half_length_m, params.half_height_m, params.shape
-    return np.asarray(b * np.clip(1.0 - (np.abs(x) / a) ** c, 0.0, 1.0) ** (1.0 / c))
-
-
-def cam_centre(stations: ArrayLike, heights: ArrayLike, params: EnvelopeParams,
-               grid: FloatArray) -> FloatArray:
-    """Eq 4: height Z_e of a cam centred at each `grid` station (upper envelope)."""
-    s = np.asarray(stations, dtype=np.float64)
-    z = np.asarray(heights, dtype=np.float64)
-    dx = params.grid_m
-    k = math.ceil(params.half_length_m / dx)
-    offsets = np.arange(-k, k + 1) * dx
-    offsets = offsets[np.abs(offsets) <= params.half_length_m]
-    depth = cam_profile(offsets, params)
-    k0 = round(-offsets[0] / dx)
-    fine = grid[0] - k0 * dx + np.arange(grid.size + 2 * k0) * dx
-    zf = np.interp(fine, s, z)
-    out = np.full(grid.size, -np.inf)
-    for j, d in enumerate(depth):
-        np.maximum(out, zf[j:j + grid.size] + d, out=out)
-    return out
-
-
-def envelope(stations: ArrayLike, heights: ArrayLike,
-             params: EnvelopeParams) -> tuple[FloatArray, FloatArray]:
-    """Effective road height w and slope tan(beta_y) at `stations` (eqs 1-4).
-
-    Pure and vectorised: the raw profile (`stations`, `heights`, held constant beyond its
-    ends) is resampled on a grid of `params.grid_m`, each cam's centre height is the upper
-    envelope of z_r + d (eq 4) and the two cams, `cam_spacing_m` apart, give
-    w = (Z_F + Z_R) / 2 - b_c and tan(beta) = (Z_F - Z_R) / l_s (eq 1).
-    """
-    s = np.asarray(stations, dtype=np.float64)
-    z = np.asarray(heights, dtype=np.float64)
-    if s.ndim != 1 or s.shape != z.shape or s.size < 2:
-        raise ValueError("envelope: stations and heights must be 1-D of equal length >= 2")
-    if np.any(np.diff(s) <= 0.0):
-        raise ValueError("envelope: stations must increase strictly")
-    half = 0.5 * params.cam_spacing_m
-    dx = params.grid_m
-    lo, hi = s[0] - half - dx, s[-1] + half + dx
-    grid = lo + np.arange(math.ceil((hi - lo) / dx) + 1) * dx
-    centre = cam_centre(s, z, params, grid)
-    zf = np.interp(s + half, grid, centre)
-    zr = np.interp(s - half, grid, centre)
-    w = 0.5 * (zf + zr) - params.half_height_m
-    tan_beta = (zf - zr) / params.cam_spacing_m
-    return w, tan_beta
 
 
 class EffectiveRoad:

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gateway.route import RouteMap, straight_route
-from gateway.schema import ConfigError, load_dataclass, read_yaml, rng
+from gateway.common.route import RouteMap, straight_route
+from gateway.common.schema import ConfigError, load_dataclass, read_yaml, rng
 from sim import road as roads
 from sim.road import RoadProfile
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from gateway.route import RouteMap
+from gateway.common.route import RouteMap
 from sim.params import GpsParams, ImuParams, WheelSpeedSensorParams
 
 FloatArray = NDArray[np.float64]

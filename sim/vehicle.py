@@ -37,7 +37,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from gateway.casadi_build import compiled
+from gateway.common.casadi_build import compiled
+from gateway.common.envelope import ROAD_ROWS
 from sim.params import PlantParams
 from sim.road import EffectiveRoad
 
@@ -267,7 +268,7 @@ def substep_function(ode: ca.Function, n_states: int, n_cmd: int, p: PlantParams
     x = ca.SX.sym("x", n_states)
     q = ca.SX.sym("q", n_cmd + 24)
     cmd = q[:n_cmd]
-    road = [q[n_cmd + 8 * i:n_cmd + 8 * (i + 1)] for i in range(3)]
+    road = [q[n_cmd + ROAD_ROWS * i:n_cmd + ROAD_ROWS * (i + 1)] for i in range(3)]
     k1 = ode(x, ca.vertcat(cmd, road[0]))[0]
     k2 = ode(x + 0.5 * h * k1, ca.vertcat(cmd, road[1]))[0]
     k3 = ode(x + 0.5 * h * k2, ca.vertcat(cmd, road[1]))[0]
@@ -276,7 +277,7 @@ def substep_function(ode: ca.Function, n_states: int, n_cmd: int, p: PlantParams
     acc = rk4.mapaccum(f"{name}_substeps", n)
     x0 = ca.MX.sym("x0", n_states)
     cmds = ca.MX.sym("cmd", n_cmd, n)
-    rd = ca.MX.sym("road", 8, 2 * n + 1)
+    rd = ca.MX.sym("road", ROAD_ROWS, 2 * n + 1)
     cols = [ca.vertcat(cmds[:, k], rd[:, 2 * k], rd[:, 2 * k + 1], rd[:, 2 * k + 2])
             for k in range(n)]
     traj = acc(x0, ca.horzcat(*cols))
@@ -413,7 +414,7 @@ class StepDriver:
         self._tau: FloatArray = np.arange(2 * n + 1, dtype=np.float64) * (0.5 * self.dt / n)
         self._x = np.array(state, dtype=np.float64)
         self._cmd = np.zeros(n_cmd * n)
-        self._road = np.zeros(8 * (2 * n + 1))
+        self._road = np.zeros(ROAD_ROWS * (2 * n + 1))
         self._traj = np.tile(self._x, n)
         self._acc = np.zeros(2)
         buf: Any
@@ -423,7 +424,7 @@ class StepDriver:
         buf.set_res(0, self._traj.data)
         buf.set_res(1, self._acc.data)
         self._buf = buf
-        self._road_view = self._road.reshape((8, 2 * n + 1), order="F")
+        self._road_view = self._road.reshape((ROAD_ROWS, 2 * n + 1), order="F")
         self.traj = self._traj.reshape((self._x.size, n), order="F")
 
     @property

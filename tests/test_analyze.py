@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gateway import analyze, kpi
 from gateway.cli import main
-from gateway.codec import Codec
+from gateway.common.codec import Codec
+from gateway.tools import analyze, kpi
 from gateway.trace import TraceRecorder
 
 BUMP_M = 25.0

@@ -5,8 +5,8 @@ from __future__ import annotations
 import can
 import pytest
 
-from gateway.codec import BadFrame, Codec, CodecError, Decoded, FrameError, RxChecker
-from gateway.e2e import COUNTER_MODULO, crc8
+from gateway.common.codec import BadFrame, Codec, CodecError, Decoded, FrameError, RxChecker
+from gateway.common.e2e import COUNTER_MODULO, crc8
 
 
 def _midrange(codec: Codec, name: str) -> dict[str, float]:
@@ -145,7 +145,7 @@ def test_encode_rejects_bad_input(codec: Codec) -> None:
 def test_table_crc_matches_crccheck() -> None:
     import random
 
-    from gateway.e2e import crc8_reference
+    from gateway.common.e2e import crc8_reference
 
     rnd = random.Random(7)
     for _ in range(500):

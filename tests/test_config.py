@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 from gateway.cli import main
+from gateway.common.schema import ConfigError
 from gateway.config import DEFAULT_CONFIG, load_config
-from gateway.schema import ConfigError
 
 
 def test_default_is_valid() -> None:

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from gateway import kpi
+from gateway.tools import kpi
 
 DT = kpi.DT
 

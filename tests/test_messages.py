@@ -9,8 +9,8 @@ import cantools
 import pytest
 
 from dbc import DBC_PATH
-from gateway.codec import Codec
-from gateway.messages import TIMEOUT_PERIODS
+from gateway.common.codec import Codec
+from gateway.common.messages import TIMEOUT_PERIODS
 
 
 def test_table_matches_dbc() -> None:
@@ -52,3 +52,21 @@ def test_cantools_dump_works() -> None:
     out = subprocess.run([sys.executable, "-m", "cantools", "dump", str(DBC_PATH)],
                          capture_output=True, text=True, check=True)
     assert "GW_TorqueCorrection" in out.stdout and "Cycle time:     10 ms" in out.stdout
+
+
+def _choices(message: str, signal: str) -> dict[str, int]:
+    db = cantools.database.load_file(str(DBC_PATH))
+    sig = db.get_message_by_name(message).get_signal_by_name(signal)
+    return {str(name): int(value) for value, name in sig.choices.items()}
+
+
+def test_gateway_state_values_are_the_dbc_value_table() -> None:
+    from gateway.safety import GwState
+
+    assert {s.name.lower(): int(s) for s in GwState} == _choices("GW_Status", "GatewayState")
+
+
+def test_inverter_fault_state_is_the_dbc_value() -> None:
+    from gateway.core import INVERTER_FAULT_STATE
+
+    assert _choices("INV_Feedback", "InverterState")["fault"] == INVERTER_FAULT_STATE

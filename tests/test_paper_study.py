@@ -8,9 +8,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from gateway import paper_study as ps
 from gateway.cli import main
-from nmpc.suv import SuvController, SuvModel
+from gateway.tools import study as ps
+from gateway.tools.suv_bridge import model_from_plant
+from nmpc.suv import SuvController
 from sim.params import load_preset
 
 
@@ -32,10 +33,10 @@ def test_controller_preset_and_models() -> None:
     assert pre.plant == "suv-4-on-board"
     assert pre.nmpc.loop_dt == 0.004 and len(pre.nmpc.steps) == 7  # Section 6.1
     p = load_preset(pre.plant)
-    front, rear = (SuvModel.from_plant(p, axle) for axle in (0, 1))
+    front, rear = (model_from_plant(p, axle) for axle in (0, 1))
     assert (front.n_states, front.corners, rear.axle) == (10, 1, 1)
-    assert SuvModel.from_plant(load_preset("suv-2-on-board"), 0).corners == 2
-    assert SuvModel.from_plant(load_preset("suv-in-wheel"), 0).n_states == 8
+    assert model_from_plant(load_preset("suv-2-on-board"), 0).corners == 2
+    assert model_from_plant(load_preset("suv-in-wheel"), 0).n_states == 8
     ctrl = SuvController(pre.nmpc, front)
     bad = ctrl.solve(np.zeros(3), np.zeros(ctrl.preview_shape), np.zeros(0), 0.0)
     assert not bad.ok and bad.status == "bad_shape" and bad.correction == 0.0

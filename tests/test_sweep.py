@@ -8,11 +8,12 @@ from pathlib import Path
 
 import pytest
 
-from gateway import study, sweep
 from gateway.cli import main
+from gateway.common.schema import ConfigError
 from gateway.config import load_config
-from gateway.kpi import KPI_KEYS
-from gateway.schema import ConfigError
+from gateway.tools import runner as study
+from gateway.tools import sweep
+from gateway.tools.kpi import KPI_KEYS
 from sim.params import load_params
 
 

@@ -16,8 +16,8 @@ from typing import Any, cast
 import can
 import pytest
 
-from gateway.analyze import iter_frames
-from gateway.logcmd import Backoff, record_bus
+from gateway.tools.analyze import iter_frames
+from gateway.tools.logcmd import Backoff, record_bus
 from gateway.trace import TraceError, TraceRecorder
 
 

@@ -10,12 +10,13 @@ from typing import Any
 import pytest
 import yaml
 
-from gateway import study, tune
 from gateway.cli import main
+from gateway.common.schema import ConfigError
 from gateway.config import DEFAULT_CONFIG, load_config
-from gateway.kpi import KPI_KEYS
-from gateway.schema import ConfigError
-from gateway.study import RunOutcome
+from gateway.tools import runner as study
+from gateway.tools import tune
+from gateway.tools.kpi import KPI_KEYS
+from gateway.tools.runner import RunOutcome
 from sim.params import load_params
 
 

@@ -7,9 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from gateway.bound import BoundController, Schedule, optimise_bound_result
 from gateway.config import load_config
-from gateway.lockstep import run_lockstep
+from gateway.tools.bound import BoundController, Schedule, optimise_bound_result
+from gateway.tools.lockstep import run_lockstep
 from sim.params import load_params
 from sim.scenario import load_scenario
 

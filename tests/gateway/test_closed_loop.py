@@ -16,13 +16,13 @@ import can
 import numpy as np
 import pytest
 
-from gateway.analyze import analyze_trace, decode_frames
-from gateway.codec import Codec, Decoded
+from gateway.common.codec import Codec, Decoded
 from gateway.config import GatewayConfig, load_config
 from gateway.core import ControlOutput, GatewayCore
-from gateway.demo import scenario_event, vehicle_constants
-from gateway.lockstep import LockstepResult, run_lockstep
 from gateway.safety import FaultBit, GwState
+from gateway.tools.analyze import analyze_trace, decode_frames
+from gateway.tools.lockstep import LockstepResult, run_lockstep
+from gateway.tools.runs import scenario_event, vehicle_constants
 from sim.params import load_params
 from sim.scenario import load_scenario
 

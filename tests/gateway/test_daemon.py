@@ -17,8 +17,8 @@ import can
 import pytest
 
 from gateway.assemble import build_core
-from gateway.clock import GcWatch, RateKeeper, ScaledClock
-from gateway.codec import Codec, Decoded, RxChecker
+from gateway.common.clock import GcWatch, RateKeeper, ScaledClock
+from gateway.common.codec import Codec, Decoded, RxChecker
 from gateway.config import load_config
 from gateway.daemon import Daemon
 from gateway.store import LatestValueStore

@@ -7,10 +7,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from gateway.codec import Codec, Decoded
+from gateway.common.codec import Codec, Decoded
 from gateway.config import load_config
 from gateway.estimator import Estimator, Measurements
-from gateway.lockstep import run_lockstep
+from gateway.tools.lockstep import run_lockstep
 from sim.params import load_params
 from sim.scenario import load_scenario
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
+from gateway.common.route import RouteMap, straight_route
 from gateway.config import RouteConfig
 from gateway.localisation import GpsFix, Localiser
-from gateway.route import RouteMap, straight_route
 
 BASE = (51.2431, -0.5895)
 CFG = RouteConfig()

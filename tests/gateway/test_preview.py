@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from gateway.common.route import straight_route
 from gateway.preview import PreviewSampler
-from gateway.route import straight_route
 
 
 def _identity(s: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -9,9 +9,9 @@ from typing import cast
 import can
 from hypothesis import HealthCheck, settings
 
-from gateway.codec import Codec
+from gateway.common.codec import Codec
+from gateway.common.e2e import crc8_reference
 from gateway.config import SafetyConfig
-from gateway.e2e import crc8_reference
 from gateway.safety import LimiterState, correction_bounds
 
 CODEC = Codec()

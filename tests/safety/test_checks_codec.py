@@ -10,8 +10,8 @@ import pytest
 from safety_support import CODEC, DB, dbc_values, frame, midrange, raw_frame, resign
 
 from dbc import DBC_PATH
-from gateway.codec import BadFrame, Codec, CodecError, Decoded, FrameError, RxChecker
-from gateway.e2e import crc8_reference
+from gateway.common.codec import BadFrame, Codec, CodecError, Decoded, FrameError, RxChecker
+from gateway.common.e2e import crc8_reference
 
 TQ = "VCU_TorqueRequest"
 TQ_ID = CODEC.table.by_name[TQ].frame_id

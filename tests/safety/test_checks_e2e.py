@@ -16,8 +16,8 @@ import pytest
 from crccheck.crc import Crc8SaeJ1850
 from safety_support import CODEC, frame, resign
 
-from gateway.codec import BadFrame, Codec, Decoded, FrameError, RxChecker
-from gateway.e2e import (
+from gateway.common.codec import BadFrame, Codec, Decoded, FrameError, RxChecker
+from gateway.common.e2e import (
     COUNTER_MODULO,
     SCORE_LIMIT,
     SCORE_MAX,

@@ -8,9 +8,9 @@ import dataclasses
 import pytest
 from safety_support import CODEC, frame
 
-from gateway.codec import BadFrame, Decoded, FrameError, RxChecker
-from gateway.e2e import COUNTER_MODULO, SCORE_LIMIT, SCORE_MAX
-from gateway.messages import MessageSpec
+from gateway.common.codec import BadFrame, Decoded, FrameError, RxChecker
+from gateway.common.e2e import COUNTER_MODULO, SCORE_LIMIT, SCORE_MAX
+from gateway.common.messages import MessageSpec
 from gateway.safety import FaultBit, LimiterState, SafetyInputs, SafetyState
 from gateway.store import LatestValueStore, Sample
 

@@ -9,7 +9,7 @@ import can
 import pytest
 from safety_support import CODEC, frame, raw_frame
 
-from gateway.codec import BadFrame, Decoded, FrameError, RxChecker
+from gateway.common.codec import BadFrame, Decoded, FrameError, RxChecker
 from gateway.store import LatestValueStore, RxListener, Sample
 
 WS = "WheelSpeeds"

@@ -9,7 +9,7 @@ import cantools
 import pytest
 from safety_support import CODEC, DB
 
-from gateway.messages import PROTECTION_SIGNALS, TIMEOUT_PERIODS, MessageTable
+from gateway.common.messages import PROTECTION_SIGNALS, TIMEOUT_PERIODS, MessageTable
 
 PROTECTED = {"VCU_TorqueRequest", "INV_Feedback", "GW_TorqueCorrection", "GW_Status"}
 

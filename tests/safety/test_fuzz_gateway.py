@@ -26,7 +26,7 @@ from safety_support import CODEC, DB, check_limiter_step, fuzz, raw_frame, resig
 from test_fuzz_limiter import SOLVER
 
 import gateway.core as core_mod
-from gateway.codec import BadFrame, Codec, Decoded, RxChecker
+from gateway.common.codec import BadFrame, Codec, Decoded, RxChecker
 from gateway.config import GatewayConfig, load_config
 from gateway.core import NEEDED, ControlOutput, GatewayCore
 from gateway.estimator import Estimate, Estimator

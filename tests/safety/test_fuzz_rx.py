@@ -21,8 +21,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 from safety_support import CODEC, DB, dbc_values, fuzz, raw_frame, resign
 
-from gateway.codec import BadFrame, Decoded, FrameError, RxChecker
-from gateway.e2e import crc8_reference
+from gateway.common.codec import BadFrame, Decoded, FrameError, RxChecker
+from gateway.common.e2e import crc8_reference
 from gateway.store import LatestValueStore
 
 # Specification values (openpilot's MAX_WRONG_COUNTERS and its clamp), not imported.

@@ -12,7 +12,7 @@ import random
 
 from safety_support import CODEC, DB, frame, raw_frame
 
-from gateway.codec import BadFrame, Decoded, FrameError, RxChecker
+from gateway.common.codec import BadFrame, Decoded, FrameError, RxChecker
 from gateway.store import LatestValueStore
 
 DBC_IDS = {m.frame_id for m in DB.messages}

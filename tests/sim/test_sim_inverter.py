@@ -6,7 +6,7 @@ import can
 import numpy as np
 import pytest
 
-from gateway.codec import Codec
+from gateway.common.codec import Codec
 from sim.inverter import CORRECTION_MSG, Inverter
 from sim.params import PlantParams
 

@@ -10,8 +10,8 @@ import can
 import numpy as np
 import pytest
 
-from gateway.codec import Codec, Decoded, RxChecker
-from gateway.route import RouteMap
+from gateway.common.codec import Codec, Decoded, RxChecker
+from gateway.common.route import RouteMap
 from sim import vehicle as veh
 from sim.node import PLANT_NODES, PlantNode
 from sim.params import PlantParams

@@ -17,7 +17,7 @@ from typing import Any
 import can
 import pytest
 
-from gateway.codec import Codec, Decoded, RxChecker
+from gateway.common.codec import Codec, Decoded, RxChecker
 from sim.cli import add_subparser
 from sim.params import PlantParams
 from sim.realtime import run_realtime

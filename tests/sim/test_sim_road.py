@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 from scipy.signal import csd, welch
 
-from gateway.schema import ConfigError
+from gateway.common.envelope import EnvelopeParams, envelope
+from gateway.common.schema import ConfigError
 from sim import road
-from sim.params import EnvelopeParams, PlantParams
+from sim.params import PlantParams
 
 
 @pytest.fixture()
@@ -22,10 +23,10 @@ def env(params: PlantParams) -> EnvelopeParams:
 
 def test_flat_road_envelope_is_zero(env: EnvelopeParams) -> None:
     s = np.arange(0.0, 10.0, 0.01)
-    w, tb = road.envelope(s, np.zeros_like(s), env)
+    w, tb = envelope(s, np.zeros_like(s), env)
     assert np.max(np.abs(w)) < 1e-12 and np.max(np.abs(tb)) < 1e-12
     # a constant offset is passed through unchanged
-    w, tb = road.envelope(s, np.full_like(s, 0.1), env)
+    w, tb = envelope(s, np.full_like(s, 0.1), env)
     assert np.allclose(w, 0.1) and np.max(np.abs(tb)) < 1e-12
 
 
@@ -42,7 +43,7 @@ def ramp_length(env: EnvelopeParams, height: float) -> float:
 def test_step_gives_a_smooth_ramp_of_the_right_height_and_length(env: EnvelopeParams,
                                                                   height: float) -> None:
     prof = road.step(20.0, 0.002, 10.0, height)
-    w, tb = road.envelope(prof.station, prof.left, env)
+    w, tb = envelope(prof.station, prof.left, env)
     assert w[prof.station < 9.0] == pytest.approx(0.0, abs=1e-12)
     assert w[prof.station > 11.0] == pytest.approx(height, abs=1e-12)
     assert np.all(np.diff(w) >= -1e-12)  # monotonic
@@ -62,7 +63,7 @@ def test_slope_is_consistent_with_the_finite_difference_of_w(env: EnvelopeParams
     height = 0.03
     prof = road.step(20.0, 0.002, 10.0, height) if kind == "step" else \
         road.bump(20.0, 0.002, 10.0, height, 0.25, 0.075)
-    w, tb = road.envelope(prof.station, prof.left, env)
+    w, tb = envelope(prof.station, prof.left, env)
     ds = prof.station[1] - prof.station[0]
     integral = np.concatenate(([0.0], np.cumsum(0.5 * (tb[1:] + tb[:-1]) * ds)))
     # tan(beta) is the mean of the cam slope over l_s, dw/dx its two-point (trapezoid)
@@ -82,7 +83,7 @@ def test_bump_shape_and_its_envelope(env: EnvelopeParams) -> None:
     base = prof.station[prof.left > 0.0]
     assert base[-1] - base[0] == pytest.approx(0.25, abs=0.003)
     assert np.all(prof.right == 0.0)
-    w, _ = road.envelope(prof.station, prof.left, env)
+    w, _ = envelope(prof.station, prof.left, env)
     # the tyre bridges the short bump: a wider, slightly lower effective profile
     assert 0.02 < float(w.max()) <= 0.03
     wide = prof.station[w > 1e-4]
@@ -141,7 +142,7 @@ def test_effective_road_samples_the_envelope(env: EnvelopeParams) -> None:
     eff = road.EffectiveRoad(prof, env)
     x = np.array([[9.9, 10.1], [10.1, 10.2], [9.95, 10.05], [10.0, 10.1]])
     w, tb = eff.sample(x)
-    wl, tbl = road.envelope(prof.station, prof.left, env)
+    wl, tbl = envelope(prof.station, prof.left, env)
     assert w[0] == pytest.approx(np.interp(x[0], prof.station, wl), abs=2e-4)
     assert tb[2] == pytest.approx(np.interp(x[2], prof.station, tbl), abs=5e-3)
     assert np.all(w[[1, 3]] == 0.0)  # right track is flat
@@ -150,7 +151,7 @@ def test_effective_road_samples_the_envelope(env: EnvelopeParams) -> None:
 def test_envelope_parameters_shape_the_filter(env: EnvelopeParams) -> None:
     prof = road.step(10.0, 0.002, 5.0, 0.02)
     longer = dataclasses.replace(env, half_length_m=env.half_length_m * 1.5)
-    w1, _ = road.envelope(prof.station, prof.left, env)
-    w2, _ = road.envelope(prof.station, prof.left, longer)
+    w1, _ = envelope(prof.station, prof.left, env)
+    w2, _ = envelope(prof.station, prof.left, longer)
     assert np.count_nonzero((w2 > 1e-6) & (w2 < 0.02 - 1e-6)) > \
         np.count_nonzero((w1 > 1e-6) & (w1 < 0.02 - 1e-6))

@@ -1,4 +1,4 @@
-"""gateway/route.py: route map CSV, validation, projection and geodesy."""
+"""gateway/common/route.py: route map CSV, validation, projection and geodesy."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from gateway import route as rt
-from gateway.route import RouteError, RouteMap, straight_route
+from gateway.common import route as rt
+from gateway.common.route import RouteError, RouteMap, straight_route
 
 BASE = (51.2431, -0.5895)
 

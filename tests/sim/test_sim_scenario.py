@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gateway.schema import ConfigError
+from gateway.common.schema import ConfigError
 from sim.params import DEFAULT_PARAMS, DamperParams, PlantParams, load_params
 from sim.scenario import (
     KMH,

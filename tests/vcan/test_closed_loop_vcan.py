@@ -7,8 +7,8 @@ of zebra-bump with the NMPC daemon and one with the passive daemon are recorded 
 into simulated time) must show the NMPC beating passive by the lockstep run's margin:
 
 - the NMPC lap's reduction of rms_acc_error and of vdv within MARGIN_PP percentage points
-  of the lockstep run's (computed in this process with `gateway.lockstep.run_lockstep` and
-  `gateway.analyze.analyze_trace`, the code behind `quadgw analyze`),
+  of the lockstep run's (computed in this process with `gateway.tools.lockstep.run_lockstep` and
+  `gateway.tools.analyze.analyze_trace`, the code behind `quadgw analyze`),
 - the NMPC better than passive on both,
 - the passive lap's KPIs within PASSIVE_REL of the lockstep passive ones (same plant, same
   seed: only the bus timing differs).
@@ -163,7 +163,7 @@ def test_quadgw_analyze_nmpc_beats_passive_like_lockstep(vcan_bench: VcanBench) 
     passive = bench.passive_lap.write_scaled(bench.dir / "vcan-passive.log")
     nmpc = bench.nmpc_lap.write_scaled(bench.dir / "vcan-nmpc.log")
     from gateway.config import load_config
-    from gateway.demo import scenario_event
+    from gateway.tools.runs import scenario_event
     from sim.scenario import load_scenario
 
     ev = scenario_event(load_scenario(SCENARIO), load_config())

@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING
 
 import pytest
 
-from gateway.codec import Codec, Decoded, RxChecker
+from gateway.common.codec import Codec, Decoded, RxChecker
 from gateway.safety import FaultBit
 
 if TYPE_CHECKING:

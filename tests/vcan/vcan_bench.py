@@ -57,7 +57,7 @@ class VcanBench:
     """candump, the plant and the gateway daemon on vcan0, driven from the pytest process."""
 
     def __init__(self, workdir: Path, channel: str, config: pytest.Config) -> None:
-        from gateway.codec import Codec
+        from gateway.common.codec import Codec
         from sim.scenario import load_scenario
 
         self.dir = workdir
@@ -129,7 +129,7 @@ class VcanBench:
 
     def poll(self) -> list[BusFrame]:
         """Read what candump logged since the last call; decode the gateway's frames."""
-        from gateway.codec import Decoded
+        from gateway.common.codec import Decoded
 
         new = self.tail.read()
         for f in new:

@@ -29,7 +29,7 @@ class Reference:
 
 
 def compute_reference(gate: Callable[[], None] = lambda: None) -> Reference:
-    """passive and NMPC lockstep runs of the scenario, analysed with `gateway.analyze` (the
+    """passive and NMPC lockstep runs of the scenario, analysed with `gateway.tools.analyze` (the
     code behind `quadgw analyze`) over the scenario's event (front axle at the bump).
 
     `gate()` is called every cycle and every 200 decoded frames; it may block (pause).
@@ -38,12 +38,12 @@ def compute_reference(gate: Callable[[], None] = lambda: None) -> Reference:
 
     import can
 
-    from gateway import kpi
-    from gateway.analyze import analyze_trace, decode_frames
     from gateway.config import load_config
-    from gateway.demo import scenario_event, vehicle_constants
-    from gateway.lockstep import run_lockstep
     from gateway.safety import GwState
+    from gateway.tools import kpi
+    from gateway.tools.analyze import analyze_trace, decode_frames
+    from gateway.tools.lockstep import run_lockstep
+    from gateway.tools.runs import scenario_event, vehicle_constants
     from sim.params import load_params
     from sim.scenario import load_scenario
 
@@ -121,7 +121,7 @@ def measure_cycle_ms() -> float:
     """The gateway's mean cycle (NMPC, receive checks included) in this process, ms: a
     lockstep run of zebra-bump's first 1.5 s (the NMPC solves from about 0.1 s on)."""
     from gateway.config import load_config
-    from gateway.lockstep import run_lockstep
+    from gateway.tools.lockstep import run_lockstep
     from sim.params import load_params
     from sim.scenario import load_scenario
 

@@ -25,10 +25,11 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from gateway import kpi, study
+from gateway.common.schema import ConfigError
 from gateway.config import GatewayConfig
-from gateway.schema import ConfigError
-from gateway.study import RunOutcome
+from gateway.tools import kpi
+from gateway.tools import runner as study
+from gateway.tools.runner import RunOutcome
 
 SPEED = "speed"
 
@@ -125,7 +126,7 @@ def nominal(param: SweepParam, plant: Any, scenario: Any) -> float:
 
 def with_plant_value(plant: Any, path: str, value: float) -> Any:
     """`plant` with the parameter at `path` set to `value`, range-checked like the YAML."""
-    from gateway.schema import load_dataclass
+    from gateway.common.schema import load_dataclass
     from sim.params import PlantParams
 
     def set_in(obj: Any, parts: list[str]) -> Any:
@@ -304,7 +305,7 @@ def plot(rows: Sequence[SweepRow], path: Path, nominals: dict[str, float] | None
 def add_subparser(sub: Any) -> None:
     """Register the `sweep` subcommand."""
     p = sub.add_parser(
-        "sweep", help="sensitivity of the KPI reductions to plant parameters (paper Section 5)",
+        "sweep",
         description="Vary one plant parameter (or each of the issue's list with --all), run "
                     "the passive and the NMPC closed loop on the changed plant with the "
                     "controller unchanged, and write OUT/sweep.csv and OUT/sweep.png (KPI "
@@ -329,7 +330,7 @@ def add_subparser(sub: Any) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from gateway import log as glog
+    from gateway.common import log as glog
     from gateway.config import load_config
     from sim.params import load_params
 

@@ -1,7 +1,7 @@
 """Shared machinery of the offline studies (`quadgw tune`, `quadgw sweep`).
 
 A study is a list of independent work units (closed-loop lockstep runs, see
-`gateway.lockstep`) evaluated by one module-level function `fn(setup, unit)`; the same
+`gateway.tools.lockstep`) evaluated by one module-level function `fn(setup, unit)`; the same
 units run serially, on a local process pool (spawn) or on a Dask cluster, and the
 results come back in unit order, so the three ways give identical tables.
 
@@ -27,10 +27,10 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from gateway.codec import Codec
+from gateway.common.codec import Codec
+from gateway.common.schema import ConfigError
 from gateway.config import GatewayConfig
 from gateway.controller import NmpcController
-from gateway.schema import ConfigError
 from nmpc.ocp import NmpcSettings
 
 S = TypeVar("S")
@@ -88,7 +88,7 @@ def weights_of(cfg: GatewayConfig) -> dict[str, float]:
 # Controllers, scenarios and codecs cached per worker thread ------------------------------
 def _lifted(cfg: GatewayConfig) -> GatewayConfig:
     """No wall-clock budget: a study run must depend on its inputs only (as lockstep)."""
-    from gateway.lockstep import LOCKSTEP_BUDGET_MS
+    from gateway.tools.lockstep import LOCKSTEP_BUDGET_MS
 
     return replace(cfg, controller=replace(cfg.controller, nmpc=replace(
         cfg.controller.nmpc, budget_ms=LOCKSTEP_BUDGET_MS)))
@@ -160,13 +160,13 @@ def scenario(ref: str) -> Any:
 def closed_loop(cfg: GatewayConfig, scen: Any, plant: Any, seed: int) -> RunOutcome:
     """One lockstep run (passive or NMPC as `cfg` says), analysed like `quadgw demo`.
 
-    Same parts as `gateway.demo.run_and_analyze`, without a trace file on disk and
+    Same parts as `gateway.tools.demo.run_and_analyze`, without a trace file on disk and
     without progress lines (a study runs thousands of these).
     """
-    from gateway import kpi
-    from gateway.analyze import SIG_TORQUE_REQ, analyze_trace, decode_frames
-    from gateway.demo import scenario_event, vehicle_constants
-    from gateway.lockstep import run_lockstep
+    from gateway.tools import kpi
+    from gateway.tools.analyze import SIG_TORQUE_REQ, analyze_trace, decode_frames
+    from gateway.tools.lockstep import run_lockstep
+    from gateway.tools.runs import scenario_event, vehicle_constants
 
     ctrl = nmpc_for(cfg) if cfg.controller.kind == "nmpc" else None
     t0 = time.perf_counter()

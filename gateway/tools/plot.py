@@ -15,10 +15,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from gateway import kpi
+from gateway.tools import kpi
 
 if TYPE_CHECKING:
-    from gateway.analyze import TraceResult
+    from gateway.tools.analyze import TraceResult
 
 _COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd")
 _MARGIN_M = 2.0
@@ -34,7 +34,7 @@ def plot_comparison(results: Sequence[TraceResult], path: str | Path,
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from gateway.analyze import SIG_SUSP
+    from gateway.tools.analyze import SIG_SUSP
 
     if not results:
         raise ValueError("nothing to plot")

@@ -7,7 +7,7 @@ chosen scenario, and scored with eq 49 summed over the scenarios:
     J = sum over scenarios of  w1 * RMS(acceleration error) + w2 * VDV(acceleration error)
 
 The passive vehicle runs once per scenario, for the reductions. The work units (one
-closed-loop run each) go to a local process pool or a Dask cluster (`gateway.study`);
+closed-loop run each) go to a local process pool or a Dask cluster (`gateway.tools.runner`);
 every run uses the same sensor seed, so the table is the same whichever way it ran.
 Writes `tune.csv` (one row per grid point) and `best.yaml` (a `controller: nmpc:`
 snippet with the weights of the smallest J, loadable by `gateway.config.load_config`).
@@ -29,10 +29,11 @@ from typing import Any
 
 import yaml
 
-from gateway import kpi, study
+from gateway.common.schema import ConfigError
 from gateway.config import GatewayConfig
-from gateway.schema import ConfigError
-from gateway.study import WEIGHT_NAMES, RunOutcome
+from gateway.tools import kpi
+from gateway.tools import runner as study
+from gateway.tools.runner import WEIGHT_NAMES, RunOutcome
 
 
 @dataclass(frozen=True)
@@ -251,7 +252,7 @@ def summary(res: TuneResult) -> str:
 def add_subparser(sub: Any) -> None:
     """Register the `tune` subcommand."""
     p = sub.add_parser(
-        "tune", help="brute-force NMPC weight tuning (paper eq 49) in parallel or on Dask",
+        "tune",
         description="Evaluate every point of a grid of NMPC cost weights in closed loop on "
                     "the chosen scenarios (lockstep, virtual bus) and rank the points by "
                     "eq 49, J = w1 RMS(acc. error) + w2 VDV summed over the scenarios. "
@@ -274,7 +275,7 @@ def add_subparser(sub: Any) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from gateway import log as glog
+    from gateway.common import log as glog
     from gateway.config import load_config
     from sim.params import load_params
 

@@ -19,7 +19,7 @@ from typing import Any
 import can
 
 from gateway.assemble import build_core
-from gateway.codec import Codec, RxChecker
+from gateway.common.codec import Codec, RxChecker
 from gateway.config import GatewayConfig
 from gateway.core import Controller, CycleRecord, GatewayCore
 from gateway.safety import FaultBit

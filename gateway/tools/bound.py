@@ -31,12 +31,12 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from gateway.analyze import analyze_trace, decode_frames
 from gateway.config import GatewayConfig
 from gateway.core import ControlOutput, GatewayCore
 from gateway.estimator import Estimate
-from gateway.lockstep import run_lockstep
 from gateway.safety import correction_bounds
+from gateway.tools.analyze import analyze_trace, decode_frames
+from gateway.tools.lockstep import run_lockstep
 
 FloatArray = np.ndarray
 PROBE_LEAD_S = 0.5
@@ -142,7 +142,7 @@ def optimise_bound_result(cfg: GatewayConfig, scenario: Any, params: Any, seed: 
     objective is eq 49 with w1 = w2 = 1 (RMS acceleration error plus VDV), measured by
     the same analysis as `quadgw analyze`.
     """
-    from gateway.demo import scenario_event, vehicle_constants
+    from gateway.tools.runs import scenario_event, vehicle_constants
 
     say = progress or (lambda _text: None)
     event, vp = scenario_event(scenario, cfg), vehicle_constants(cfg)
@@ -266,11 +266,11 @@ class _Qp:
 def bound_run(cfg: GatewayConfig, scenario: Any, params: Any, seed: int, out: Any,
               nmpc: Any, codec: Any = None) -> Any:
     """The bound started from an NMPC run's corrections, replayed and analysed (a DemoRun)."""
-    from gateway.demo import _progress, run_and_analyze
+    from gateway.tools.runs import progress, run_and_analyze
 
-    _progress("bound: optimising the whole correction sequence on the plant")
+    progress("bound: optimising the whole correction sequence on the plant")
     start = Schedule(0.0, 0.01, np.array([0.0] + [r.correction for r in nmpc.run.records]))
-    sched = optimise_bound(cfg, scenario, params, seed, init=start, progress=_progress)
+    sched = optimise_bound(cfg, scenario, params, seed, init=start, progress=progress)
     ctrl = BoundController(sched)
     return run_and_analyze("bound", cfg, scenario, params, seed, out, controller=ctrl,
                            codec=codec, hook=ctrl.hook)
@@ -278,10 +278,10 @@ def bound_run(cfg: GatewayConfig, scenario: Any, params: Any, seed: int, out: An
 
 def add_subparser(sub: Any) -> None:
     """Register the `bound` subcommand."""
-    from gateway.demo import add_run_arguments
+    from gateway.tools.runs import add_run_arguments
 
     p = sub.add_parser(
-        "bound", help="the best reduction any controller with this actuator could reach",
+        "bound",
         description="Optimise the whole correction sequence offline, non-causally, on the "
                     "plant itself for a scenario (same delay, lag, torque, rate and window "
                     "limits as the gateway), starting from the NMPC's corrections; write "
@@ -295,10 +295,10 @@ def _run_cmd(args: Any) -> int:
     from dataclasses import replace
     from pathlib import Path
 
-    from gateway import kpi
-    from gateway import log as glog
+    from gateway.common import log as glog
     from gateway.config import load_config
-    from gateway.demo import run_and_analyze
+    from gateway.tools import kpi
+    from gateway.tools.runs import run_and_analyze
     from sim.params import load_params
     from sim.scenario import load_scenario
 

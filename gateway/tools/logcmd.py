@@ -22,7 +22,7 @@ from typing import Any
 
 import can
 
-from gateway.log import kv
+from gateway.common.log import kv
 from gateway.trace import DEFAULT_QUEUE_SIZE, TraceRecorder
 
 _LOG = logging.getLogger("quadgw.logcmd")
@@ -151,7 +151,7 @@ def stop_on_signals(stop: threading.Event) -> Iterator[None]:
 def add_subparser(sub: Any) -> None:
     """Register the `log` subcommand."""
     p = sub.add_parser(
-        "log", help="record every CAN frame of a channel to a trace file",
+        "log",
         description="Record every frame of CHANNEL to FILE (format from the extension: .log "
                     "candump, .asc, .blf, .mf4, .csv, .trc) until SIGINT/SIGTERM or "
                     "--duration; exit 0 with the file flushed and closed. Progress goes to "
@@ -177,7 +177,7 @@ def _run(args: argparse.Namespace) -> int:
         print(line, file=sys.stderr, flush=True)
 
     if not logging.getLogger().handlers:
-        from gateway.log import setup
+        from gateway.common.log import setup
         setup("info")
     try:
         recorder = TraceRecorder(args.out, max_bytes=args.max_bytes, queue_size=args.queue_size)

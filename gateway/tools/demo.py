@@ -3,7 +3,7 @@
 Runs a scenario (zebra-bump by default, the paper's Section 6.3 test) three times with
 the same plant and seed: passive (the gateway on the bus, correction zero), with the
 NMPC, and with the physical bound (the best correction sequence for this actuator, found
-offline, `gateway.bound`). Each run's frames are written as a candump .log trace and
+offline, `gateway.tools.bound`). Each run's frames are written as a candump .log trace and
 analysed by the same code as `quadgw analyze`; the KPI table, the reductions and the
 NMPC's share of the bound's reduction are printed, and the Fig. 27 plot is written.
 """
@@ -13,72 +13,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from gateway import kpi
-from gateway.analyze import TraceResult, analyze_trace, decode_frames
-from gateway.codec import Codec
-from gateway.config import GatewayConfig, load_config
-from gateway.lockstep import LockstepResult, run_lockstep
-from gateway.trace import TraceRecorder
-
-
-@dataclass
-class DemoRun:
-    """One lockstep run and its analysis."""
-
-    label: str
-    run: LockstepResult
-    trace_path: Path
-    result: TraceResult
-
-
-def scenario_event(scenario: Any, cfg: GatewayConfig) -> kpi.RoadEvent:
-    """The road event in travelled distance of the front axle from the run's start."""
-    road = scenario.spec.road
-    a = cfg.controller.model.cg_to_front
-    s0 = scenario.start_station_m
-    if road.kind in ("bump", "step"):
-        length = road.length_m if road.kind == "bump" else 0.05
-        start = road.start_m - a - s0
-        return kpi.RoadEvent(start, start + length)
-    start = scenario.event_start_m - s0
-    return kpi.RoadEvent(start, scenario.event_end_m - s0)
-
-
-def vehicle_constants(cfg: GatewayConfig) -> kpi.VehicleConstants:
-    """KPI constants from the controller's nominal vehicle (one definition of eq 37)."""
-    m = cfg.controller.model
-    return kpi.VehicleConstants(
-        m_tot=m.mass_total, gear=m.gear_ratio, eff=m.efficiency, r_front=m.radius_front,
-        r_rear=m.radius_rear, j_wheel_front=m.wheel_inertia_front,
-        j_wheel_rear=m.wheel_inertia_rear, j_motor=m.motor_inertia, rho=m.air_density,
-        cda=m.cda, f0=m.roll_f0, f2=m.roll_f2, g=m.gravity, wheelbase=m.wheelbase)
-
-
-def run_and_analyze(label: str, cfg: GatewayConfig, scenario: Any, plant_params: Any,
-                    seed: int, out_dir: Path, controller: Any = None,
-                    codec: Codec | None = None, hook: Any = None) -> DemoRun:
-    """One lockstep run written to `out_dir/<label>.log` and analysed."""
-    path = out_dir / f"{label}.log"
-    rec = TraceRecorder(path)
-    try:
-        run = run_lockstep(cfg, scenario, plant_params, seed=seed, controller=controller,
-                           record=rec.record, hook=hook,
-                           progress=lambda t, end: _progress(f"{label}: {t:.1f}/{end:.1f} s"))
-    finally:
-        rec.stop()
-    trace = decode_frames(run.frames, path, codec)
-    result = analyze_trace(trace, event=scenario_event(scenario, cfg),
-                           vp=vehicle_constants(cfg))
-    return DemoRun(label, run, path, result)
-
-
-def _progress(text: str) -> None:
-    print(f"demo: {text}", file=sys.stderr, flush=True)
+from gateway.common.codec import Codec
+from gateway.config import load_config
+from gateway.tools import kpi
+from gateway.tools.runs import add_run_arguments, run_and_analyze
 
 
 def share_of_bound(passive: dict[str, float], nmpc: dict[str, float],
@@ -92,7 +34,7 @@ def share_of_bound(passive: dict[str, float], nmpc: dict[str, float],
 def add_subparser(sub: Any) -> None:
     """Register the `demo` subcommand."""
     p = sub.add_parser(
-        "demo", help="closed-loop demo: passive vs NMPC vs the physical bound (lockstep)",
+        "demo",
         description="Run a scenario in lockstep on the virtual bus three times (passive, "
                     "NMPC, bound), write the traces and the Fig. 27 plot to the output "
                     "folder, and print the KPI table (paper eqs 45-48) with the percent "
@@ -102,20 +44,9 @@ def add_subparser(sub: Any) -> None:
     p.set_defaults(func=_run)
 
 
-def add_run_arguments(p: Any, out_default: str) -> None:
-    """The options shared by the lockstep experiment commands (demo, bound)."""
-    p.add_argument("--scenario", default="zebra-bump", metavar="NAME",
-                   help="scenario name or YAML file (default: zebra-bump)")
-    p.add_argument("--config", metavar="FILE", help="gateway configuration (default: packaged)")
-    p.add_argument("--plant-params", metavar="FILE", help="plant parameter file")
-    p.add_argument("--seed", type=int, default=0, help="random seed of the plant's sensors")
-    p.add_argument("--out", default=out_default, metavar="DIR", help="output folder")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-
-
 def _run(args: argparse.Namespace) -> int:
-    from gateway import log as glog
-    from gateway.plot import plot_comparison
+    from gateway.common import log as glog
+    from gateway.tools.plot import plot_comparison
     from sim.params import load_params
     from sim.scenario import load_scenario
 
@@ -131,7 +62,7 @@ def _run(args: argparse.Namespace) -> int:
                             codec=codec),
             run_and_analyze("nmpc", cfg, scenario, params, args.seed, out, codec=codec)]
     if not args.no_bound:
-        from gateway.bound import bound_run
+        from gateway.tools.bound import bound_run
 
         runs.append(bound_run(cfg, scenario, params, args.seed, out, runs[1], codec))
     plot = out / "demo.png"

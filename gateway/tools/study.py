@@ -28,8 +28,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 import nmpc
-from gateway import kpi
-from gateway.schema import ConfigError, load_dataclass, read_yaml, rng
+from gateway.common.schema import ConfigError, load_dataclass, read_yaml, rng
+from gateway.tools import kpi
 from nmpc.ocp import NmpcSettings
 
 FloatArray = NDArray[np.float64]
@@ -123,7 +123,8 @@ def run_step(preset: ControllerPreset, controlled: bool, preview: bool = True,
              speed_kmh: float = STEP_SPEED_KMH, height_m: float = STEP_HEIGHT_M,
              plant_file: str | None = None) -> StepRun:
     """The symmetric step test of one layout, passive or with the NMPC."""
-    from nmpc.suv import SuvController, SuvModel
+    from gateway.tools.suv_bridge import model_from_plant, state_from_plant
+    from nmpc.suv import SuvController
     from sim import road as roads
     from sim import suv
     from sim import vehicle as veh
@@ -146,7 +147,7 @@ def run_step(preset: ControllerPreset, controlled: bool, preview: bool = True,
     t_front = LEAD_S
     t_rear = LEAD_S + (a + b) / v0
     n_steps = math.ceil((t_rear + WINDOW_AFTER_S + 0.05) / s.loop_dt)
-    models = [SuvModel.from_plant(p, axle, preset.backlash_shape_per_rad) for axle in (0, 1)]
+    models = [model_from_plant(p, axle, preset.backlash_shape_per_rad) for axle in (0, 1)]
     ctrls = [SuvController(replace(s, budget_ms=1e4), m) for m in models] if controlled else []
     nodes = ctrls[0].preview_times() if ctrls else np.zeros(1)
     hold = np.minimum(nodes, preset.preview_s if preview else 0.0)  # eq 44
@@ -163,7 +164,7 @@ def run_step(preset: ControllerPreset, controlled: bool, preview: bool = True,
             w, tb = road.sample(stations)
             prev = np.vstack((w, tb)).T
             for axle, (ctrl, model) in enumerate(zip(ctrls, models, strict=True)):
-                res = ctrl.solve(model.state_from_plant(x, p), prev, np.zeros(0), 0.0,
+                res = ctrl.solve(state_from_plant(model, x, p), prev, np.zeros(0), 0.0,
                                  float(corr[axle]))
                 corr[axle] = res.correction
                 failures += not res.ok
@@ -230,7 +231,7 @@ def format_table(result: dict[str, Any]) -> str:
 def add_subparser(subparsers: Any) -> None:
     """Register `study` with its `paper-step` subcommand."""
     study = subparsers.add_parser(
-        "study", help="offline research studies against the paper (the SUV of Table 1)",
+        "study",
         description="Offline studies that reproduce the paper's simulations in this process "
                     "(no CAN bus): see `quadgw study paper-step --help`.")
     sub = study.add_subparsers(dest="study", metavar="STUDY", required=True)

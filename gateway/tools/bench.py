@@ -58,7 +58,7 @@ def bench_solver(cfg: GatewayConfig, scenario: str = "zebra-bump",
                  max_cases: int = 400) -> dict[str, Any]:
     """RTI vs ipopt on the solver inputs of a closed-loop run (nmpc.bench.bench_solver)."""
     from gateway.assemble import make_controller
-    from gateway.lockstep import LOCKSTEP_BUDGET_MS, run_lockstep
+    from gateway.tools.lockstep import LOCKSTEP_BUDGET_MS, run_lockstep
     from nmpc.bench import bench_solver as core_bench
     from sim.params import load_params
     from sim.scenario import load_scenario
@@ -88,7 +88,7 @@ def _around_event(cases: list[tuple[Any, ...]], n: int) -> list[tuple[Any, ...]]
 
 def bench_sim(cfg: GatewayConfig, scenario: str = "zebra-bump") -> dict[str, Any]:
     """Real-time factors: plant alone, lockstep passive, lockstep NMPC (same run)."""
-    from gateway.lockstep import run_lockstep
+    from gateway.tools.lockstep import run_lockstep
     from sim.bench import bench_plant
     from sim.params import load_params
     from sim.scenario import load_scenario
@@ -117,9 +117,9 @@ def bench_latency(cfg: GatewayConfig, duration: float = 10.0,
     import can
 
     from gateway.assemble import build_core
-    from gateway.clock import ScaledClock
-    from gateway.codec import Codec, RxChecker
-    from gateway.daemon import Daemon
+    from gateway.common.clock import RateStats, ScaledClock
+    from gateway.common.codec import Codec, RxChecker
+    from gateway.daemon import CycleTiming, Daemon
     from gateway.store import LatestValueStore
     from sim.params import load_params
     from sim.realtime import run_realtime
@@ -136,18 +136,19 @@ def bench_latency(cfg: GatewayConfig, duration: float = 10.0,
     plant_bus = can.Bus(interface="virtual", channel=channel)
     plant = threading.Thread(target=run_realtime, args=(params, sc, plant_bus),
                              kwargs={"stop": stop, "loop": True}, daemon=True)
-    clock = ScaledClock(1.0)
-    daemon = Daemon(cfg, core, can.Bus(interface="virtual", channel=channel), clock)
     latency: list[float] = []
     lateness: list[float] = []
+    last: list[CycleTiming] = []
 
-    def probe(deadline: float, done: float) -> None:
+    def observe(t: CycleTiming) -> None:
         rx = [s.rx_time for n in INPUTS if (s := store.get(n)) is not None]
-        if len(rx) == len(INPUTS) and done > 1.0:
-            latency.append(1e3 * (done - max(rx)))
-            lateness.append(1e3 * max(daemon.rate_now - deadline, 0.0))
+        if len(rx) == len(INPUTS) and t.done > 1.0:
+            latency.append(1e3 * (t.done - max(rx)))
+            lateness.append(1e3 * max(t.woke - t.deadline, 0.0))
+        last[:] = [t]
 
-    daemon.probe = probe
+    daemon = Daemon(cfg, core, can.Bus(interface="virtual", channel=channel), ScaledClock(1.0),
+                    on_cycle=observe)
     plant.start()
     try:
         daemon.run(duration)
@@ -155,7 +156,7 @@ def bench_latency(cfg: GatewayConfig, duration: float = 10.0,
         stop.set()
         plant.join(timeout=5)
         plant_bus.shutdown()
-    stats = daemon.rate_stats
+    stats = last[0].stats if last else RateStats()
     return {"latency": _stats(latency), "lateness": _stats(lateness),
             "cycles": stats.cycles, "overruns": stats.overruns, "skipped": stats.skipped,
             "solver_failures": core.counters.solver_failures,
@@ -166,7 +167,7 @@ def bench_latency(cfg: GatewayConfig, duration: float = 10.0,
 def add_subparser(sub: Any) -> None:
     """Register the `bench` subcommand."""
     p = sub.add_parser(
-        "bench", help="speed figures: solver, sim, latency",
+        "bench",
         description="Measure on this host: `solver` (RTI step vs full ipopt on the states "
                     "of a closed-loop zebra-bump run), `sim` (real-time factor of the "
                     "lockstep run and of the plant alone), `latency` (last input frame "
@@ -182,7 +183,7 @@ def add_subparser(sub: Any) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from gateway import log as glog
+    from gateway.common import log as glog
 
     glog.setup("warning")
     cfg = load_config(args.config)

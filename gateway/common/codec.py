@@ -20,9 +20,9 @@ import can
 import cantools.database
 
 from dbc import DBC_PATH
-from gateway.e2e import CounterState, CounterVerdict, crc8, next_counter
-from gateway.log import RateLimitedLog
-from gateway.messages import MessageSpec, MessageTable
+from gateway.common.e2e import CounterState, CounterVerdict, crc8, next_counter
+from gateway.common.log import RateLimitedLog
+from gateway.common.messages import MessageSpec, MessageTable
 
 _LOG = logging.getLogger("quadgw.codec")
 

@@ -3,17 +3,14 @@
 Pipeline: any trace python-can reads (`can.LogReader`) -> DBC decode with the codec's
 checks (bad frames counted by class, never fatal) -> every signal zero-order held onto a
 common 10 ms grid -> speed, acceleration and travelled distance from the front-left
-wheel -> road event and KPI window in travelled distance (`gateway.kpi`) -> KPIs. With two
+wheel -> road event and KPI window in travelled distance (`gateway.tools.kpi`) -> KPIs. With two
 traces (passive, then controlled) the percent reduction of each KPI is reported too.
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
-import json
 import math
-import sys
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -23,9 +20,9 @@ from typing import Any
 import can
 import numpy as np
 
-from gateway import kpi
-from gateway.codec import Codec, Decoded
-from gateway.messages import PROTECTION_SIGNALS
+from gateway.common.codec import Codec, Decoded
+from gateway.common.messages import PROTECTION_SIGNALS
+from gateway.tools import kpi
 
 FloatArray = kpi.FloatArray
 Progress = Callable[[str], None]
@@ -274,7 +271,7 @@ def format_table(results: Sequence[TraceResult], labels: Sequence[str]) -> str:
     """The human-readable report: one line per trace, then one row per KPI."""
     lines = []
     for label, r in zip(labels, results, strict=True):
-        bad = f", bad {r.trace.bad_total} ({_bad_text(r.trace.bad)})" if r.trace.bad else ""
+        bad = f", bad {r.trace.bad_total} ({bad_text(r.trace.bad)})" if r.trace.bad else ""
         ev = "none (whole trace)" if r.event is None else (
             f"{r.event.start_m:.2f}-{r.event.end_m:.2f} m "
             f"{'detected' if r.event.detected else 'given'}")
@@ -297,7 +294,7 @@ def format_table(results: Sequence[TraceResult], labels: Sequence[str]) -> str:
     return "\n".join(lines)
 
 
-def _bad_text(bad: Counter[str]) -> str:
+def bad_text(bad: Counter[str]) -> str:
     return ", ".join(f"{k} {v}" for k, v in sorted(bad.items()))
 
 
@@ -318,83 +315,3 @@ def csv_paths(path: str | Path, n: int) -> list[Path]:
     if n == 1:
         return [p]
     return [p.with_name(f"{p.stem}_{tag}{p.suffix}") for tag in ("passive", "controlled")]
-
-
-# --- command line ------------------------------------------------------------------------
-
-
-def add_subparser(sub: Any) -> None:
-    """Register the `analyze` subcommand."""
-    p = sub.add_parser(
-        "analyze", help="comfort KPIs of one trace, or of a passive and a controlled trace",
-        description="Decode TRACE (any format python-can reads: candump .log, .asc, .blf, "
-                    ".mf4, .csv, .trc) with the DBC, resample every signal onto a 10 ms grid, "
-                    "rebuild speed, acceleration and travelled distance from the front-left "
-                    "wheel and compute the KPIs of eqs 45-48 against the eq-37 reference in "
-                    "the window from --window-before m ahead of the road event (front axle) "
-                    "to --window-after m past the rear axle leaving it. The event is given "
-                    "with --event-m or found in the front suspension travels. With TRACE2 "
-                    "(the controlled run; TRACE is then the passive one) the percent "
-                    "reduction of every KPI is printed too.")
-    p.add_argument("trace", metavar="TRACE", help="trace file (passive run if TRACE2 given)")
-    p.add_argument("trace2", metavar="TRACE2", nargs="?", help="controlled run to compare")
-    p.add_argument("--plot", metavar="FILE.png", help="write the Fig. 27 style plot")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--csv", metavar="FILE",
-                   help="write the resampled signals (two traces: FILE_passive, "
-                        "FILE_controlled)")
-    p.add_argument("--event-m", metavar="A:B", type=_event_arg,
-                   help="road event span in metres of travelled distance (front axle) "
-                        "instead of detecting it")
-    p.add_argument("--window-before", type=float, default=kpi.DEFAULT_WINDOW_BEFORE_M,
-                   metavar="M", help="window start ahead of the event (default 1 m)")
-    p.add_argument("--window-after", type=float, default=kpi.DEFAULT_WINDOW_AFTER_M,
-                   metavar="M", help="window end past the rear axle (default 3 m)")
-    p.add_argument("--accel-cutoff", type=float, default=kpi.DEFAULT_ACCEL_CUTOFF_HZ,
-                   metavar="HZ", help="low-pass of the wheel-speed acceleration (default 10)")
-    p.set_defaults(func=_run)
-
-
-def _event_arg(text: str) -> kpi.RoadEvent:
-    try:
-        return kpi.RoadEvent.parse(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _run(args: argparse.Namespace) -> int:
-    def err(line: str) -> None:
-        print(line, file=sys.stderr, flush=True)
-
-    paths = [args.trace] + ([args.trace2] if args.trace2 else [])
-    labels = ["passive", "controlled"] if len(paths) == 2 else [Path(args.trace).name]
-    codec = Codec()
-    results = []
-    try:
-        for path in paths:
-            results.append(analyze_trace(
-                path, args.event_m, args.window_before, args.window_after, args.accel_cutoff,
-                codec=codec, progress=err))
-    except (AnalysisError, ValueError) as exc:
-        err(f"quadgw analyze: {exc}")
-        return 1
-    for label, r in zip(labels, results, strict=True):
-        if r.trace.bad:
-            err(f"analyze: {label}: {r.trace.bad_total} bad frames ({_bad_text(r.trace.bad)})")
-        for w in r.warnings:
-            err(f"analyze: {label}: warning: {w}")
-    if args.csv:
-        for r, out in zip(results, csv_paths(args.csv, len(results)), strict=True):
-            write_csv(r, out)
-            err(f"analyze: wrote {out}")
-    if args.plot:
-        from gateway.plot import plot_comparison
-
-        plot_comparison(results, args.plot, labels=["passive", "NMPC"][:len(results)]
-                        if len(results) == 2 else labels)
-        err(f"analyze: wrote {args.plot}")
-    if args.json:
-        print(json.dumps(to_json(results), indent=2, allow_nan=False))
-    else:
-        print(format_table(results, labels))
-    return 0
