@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 import nmpc
 from gateway.common.schema import ConfigError, load_dataclass, read_yaml, rng
-from gateway.tools import kpi
+from gateway.tools import kpi, robustness_report
 from nmpc.ocp import NmpcSettings
 
 FloatArray = NDArray[np.float64]
@@ -233,7 +233,8 @@ def add_subparser(subparsers: Any) -> None:
     study = subparsers.add_parser(
         "study",
         description="Offline studies that reproduce the paper's simulations in this process "
-                    "(no CAN bus): see `quadgw study paper-step --help`.")
+                    "(no CAN bus): see `quadgw study paper-step --help` and "
+                    "`quadgw study robustness --help`.")
     sub = study.add_subparsers(dest="study", metavar="STUDY", required=True)
     p = sub.add_parser(
         "paper-step", help="the symmetric 20 mm road step on the paper's SUV, three layouts",
@@ -259,6 +260,7 @@ def add_subparser(subparsers: Any) -> None:
                         "with the paper's NMPC(w/o prev) rows)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run_cli)
+    robustness_report.add_parser(sub)
 
 
 def run_cli(args: argparse.Namespace) -> int:
