@@ -8,7 +8,7 @@ import numpy as np
 
 from gateway.common.codec import Codec
 from gateway.common.envelope import envelope
-from gateway.common.route import RouteMap
+from gateway.common.route import RouteMap, straight_route
 from gateway.config import GatewayConfig
 from gateway.controller import NmpcController, ZeroController
 from gateway.core import Controller, GatewayCore
@@ -30,9 +30,12 @@ def make_controller(cfg: GatewayConfig, period: float) -> Controller:
     return NmpcController(settings, model, c.speed_ref_tau_s)
 
 
-def build_core(cfg: GatewayConfig, codec: Codec, store: LatestValueStore, route: RouteMap,
-               controller: Controller | None = None) -> GatewayCore:
-    """Assemble estimator, localiser, preview sampler, controller and safety into a core."""
+def build_core(cfg: GatewayConfig, codec: Codec, store: LatestValueStore,
+               route: RouteMap | None, controller: Controller | None = None) -> GatewayCore:
+    """Assemble estimator, localiser, preview sampler, controller and safety into a core.
+
+    `route` None (the passive controller only): localisation is never valid, so the
+    preview, sampled from a flat placeholder route, is never used."""
     table = codec.table
     period = table.by_name["GW_TorqueCorrection"].period_s
     ctrl = controller if controller is not None else make_controller(cfg, period)
@@ -41,7 +44,8 @@ def build_core(cfg: GatewayConfig, codec: Codec, store: LatestValueStore, route:
     horizon = float(ctrl.node_times[-1]) if ctrl.node_times.size else 0.0
     lookahead = a + cfg.safety.speed_max_kmh / 3.6 * horizon
     env = cfg.controller.envelope
-    sampler = PreviewSampler(route, lambda s, z: envelope(s, z, env), a, b, ctrl.node_times)
+    flat = route if route is not None else straight_route(10.0, 1.0, 0.0, 0.0, 0.0)
+    sampler = PreviewSampler(flat, lambda s, z: envelope(s, z, env), a, b, ctrl.node_times)
     gps_timeout = max(table.by_name[n].timeout_s for n in ("VBOX_RTK_LAT", "VBOX_RTK_LON"))
     localiser = Localiser(route, cfg.route, lookahead_m=lookahead, lookbehind_m=b,
                           gps_timeout_s=gps_timeout)

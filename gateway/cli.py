@@ -102,7 +102,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except ConfigError as exc:
-        print(f"quadgw: config error: {exc}", file=sys.stderr)
+        print(f"quadgw: {exc.kind}: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

@@ -7,7 +7,7 @@ The default file ships with the package (`gateway/default.yaml`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from gateway.common.envelope import EnvelopeParams
@@ -114,7 +114,14 @@ class GatewayConfig:
 def load_config(path: str | Path | None = None) -> GatewayConfig:
     """Read and validate a config file (the packaged default when `path` is None)."""
     src = Path(path) if path is not None else DEFAULT_CONFIG
-    cfg = load_dataclass(GatewayConfig, read_yaml(src), str(src))
+    data = read_yaml(src)
+    if data is None:
+        raise ConfigError(str(src), "", "a mapping of sections (bus, route, controller, ...); "
+                          "the file is empty")
+    cfg = load_dataclass(GatewayConfig, data, str(src))
+    if cfg.route.map is not None and not Path(cfg.route.map).is_absolute():
+        # a relative route map lies beside the config file, wherever it is run from
+        cfg = replace(cfg, route=replace(cfg.route, map=str(src.parent / cfg.route.map)))
     if cfg.safety.speed_min_kmh >= cfg.safety.speed_max_kmh:
         raise ConfigError(str(src), "safety.speed_min_kmh",
                           f"a value below safety.speed_max_kmh ({cfg.safety.speed_max_kmh})",

@@ -25,6 +25,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import can
@@ -34,7 +35,7 @@ from gateway.common.clock import GcWatch, RateKeeper, RateStats, ScaledClock, fr
 from gateway.common.codec import Codec, RxChecker
 from gateway.common.route import RouteMap
 from gateway.common.schema import ConfigError
-from gateway.config import GatewayConfig, load_config
+from gateway.config import GatewayConfig
 from gateway.core import GatewayCore
 from gateway.rxqueue import DropWatch, enlarge, queue_wait, raw_socket
 from gateway.safety import FaultBit
@@ -65,16 +66,6 @@ def time_scaled(cfg: GatewayConfig) -> GatewayConfig:
         return cfg
     return replace(cfg, controller=replace(
         cfg.controller, nmpc=replace(nmpc, budget_ms=nmpc.budget_ms * scale)))
-
-
-def load_route(cfg: GatewayConfig, source: str) -> RouteMap:
-    """The route map named in the config (a clear ConfigError if it cannot be read)."""
-    if cfg.route.map is None:
-        raise ConfigError(source, "route.map", "a route map CSV file (the preview needs one)")
-    try:
-        return RouteMap.load(cfg.route.map)
-    except (OSError, ValueError) as exc:
-        raise ConfigError(source, "route.map", f"a readable route map ({exc})") from exc
 
 
 @dataclass(frozen=True)
@@ -239,36 +230,72 @@ def add_subparser(sub: Any) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    cfg = load_config(args.config)
-    source = args.config or "default config"
-    cfg = replace(
-        cfg,
-        bus=replace(cfg.bus, interface=args.interface or cfg.bus.interface,
-                    channel=args.channel or cfg.bus.channel),
-        loop=replace(cfg.loop, time_scale=args.time_scale or cfg.loop.time_scale),
-        route=replace(cfg.route, map=args.route or cfg.route.map),
-        logging=replace(cfg.logging, trace=args.trace or cfg.logging.trace))
-    if not 0.01 <= cfg.loop.time_scale <= 1000:
-        raise ConfigError("--time-scale", "loop.time_scale", "a value in [0.01, 1000]",
-                          cfg.loop.time_scale)
-    cfg = time_scaled(cfg)
+    from gateway.preflight import Overrides, preflight
+
+    # 1. every input checked (the same checks as `quadgw check-config`)
+    prep = preflight(args.config, Overrides(args.interface, args.channel, args.route,
+                                            args.time_scale, args.trace))
+    cfg, source = time_scaled(prep.cfg), prep.source
     glog.setup(cfg.logging.level)
-    route = load_route(cfg, source)
-    from gateway.assemble import build_core
-
-    codec = Codec()
-    store = LatestValueStore(RxChecker(codec, cfg.logging.rate_limit_s))
-    core = build_core(cfg, codec, store, route)
-    recorder = None
-    if cfg.logging.trace:
-        from gateway.trace import TraceRecorder
-
-        recorder = TraceRecorder(cfg.logging.trace, max_bytes=cfg.logging.trace_max_bytes)
+    # 2. the bus: a missing channel is reported before anything slow starts
+    bus = open_checked(cfg, source)
     try:
-        bus = open_bus(cfg)
-    except (can.CanError, OSError, ValueError) as exc:
-        raise ConfigError(source, "bus", f"a bus that can be opened ({exc})") from exc
+        recorder = None
+        if cfg.logging.trace:
+            from gateway.trace import TraceError, TraceRecorder
+
+            try:
+                recorder = TraceRecorder(cfg.logging.trace,
+                                         max_bytes=cfg.logging.trace_max_bytes)
+            except TraceError as exc:
+                raise ConfigError(source, "logging.trace", f"a writable trace ({exc})") from exc
+        # 3. the controller (the NMPC compiles to C the first time: `quadgw compile`)
+        core = _build(cfg, prep.route)
+    except BaseException:
+        bus.shutdown()
+        raise
     daemon = Daemon(cfg, core, bus, ScaledClock(cfg.loop.time_scale), recorder)
     signal.signal(signal.SIGTERM, daemon.request_stop)
     signal.signal(signal.SIGINT, daemon.request_stop)
     return daemon.run(args.duration)
+
+
+class BusError(ConfigError):
+    """The configured CAN channel cannot be opened; the message says how to fix it."""
+
+    kind = "bus error"
+
+    def __init__(self, text: str) -> None:
+        ValueError.__init__(self, text)
+        self.source, self.key, self.expected = "", "bus.channel", text
+
+
+def open_checked(cfg: GatewayConfig, source: str) -> can.BusABC:
+    """`open_bus`, a failure turned into one BusError that names the channel and the fix."""
+    try:
+        return open_bus(cfg)
+    except (can.CanError, OSError, ValueError, ImportError) as exc:
+        ch, where = cfg.bus.channel, f"bus.channel in {source}, or --channel"
+        if cfg.bus.interface == "socketcan" and not Path("/sys/class/net", ch).exists():
+            vcan = ("sudo modprobe vcan && sudo ip link add dev vcan0 type vcan && "
+                    "sudo ip link set up vcan0")
+            fix = (f"create it with: {vcan.replace('vcan0', ch)}" if ch.startswith("vcan")
+                   else f"check the CAN adapter and its driver, or on a bench use vcan0: {vcan}")
+            raise BusError(f"no CAN interface '{ch}' on this machine ({where}); {fix}") from exc
+        raise BusError(f"cannot open {cfg.bus.interface} channel '{ch}' ({where}): "
+                       f"{exc}") from exc
+
+
+def _build(cfg: GatewayConfig, route: RouteMap | None) -> GatewayCore:
+    """The gateway core, with a log line around the controller build (a compile is slow)."""
+    from gateway.assemble import build_core
+
+    codec = Codec()
+    store = LatestValueStore(RxChecker(codec, cfg.logging.rate_limit_s))
+    t0 = time.monotonic()
+    if cfg.controller.kind == "nmpc":
+        _LOG.info(glog.kv("building the NMPC", compile=cfg.controller.nmpc.compile))
+    core = build_core(cfg, codec, store, route)
+    if cfg.controller.kind == "nmpc":
+        _LOG.info(glog.kv("NMPC ready", seconds=round(time.monotonic() - t0, 1)))
+    return core

@@ -45,7 +45,7 @@ class Localisation:
 class Localiser:
     """Complementary filter of GPS fixes and wheel odometry on the route map."""
 
-    def __init__(self, route: RouteMap, cfg: RouteConfig, lookahead_m: float,
+    def __init__(self, route: RouteMap | None, cfg: RouteConfig, lookahead_m: float,
                  lookbehind_m: float, gps_timeout_s: float) -> None:
         self.route, self.cfg = route, cfg
         self.lookahead, self.lookbehind = lookahead_m, lookbehind_m
@@ -53,7 +53,7 @@ class Localiser:
         self.station: float | None = None
         self.last_fix_t = -1e9
         self.rejected = 0
-        self._reason = "no fix yet"
+        self._reason = "no fix yet" if route is not None else "no route map"
 
     def reset(self) -> None:
         """Forget the position (wait for the next good fix)."""
@@ -61,7 +61,11 @@ class Localiser:
         self._reason = "reset"
 
     def update(self, now: float, dt: float, speed: float, fix: GpsFix | None) -> Localisation:
-        """Dead-reckon by `speed * dt`, fold in `fix` if there is one, judge validity."""
+        """Dead-reckon by `speed * dt`, fold in `fix` if there is one, judge validity.
+
+        Without a route map (the passive controller may run without one) never valid."""
+        if self.route is None:
+            return Localisation(0.0, False, "no route map")
         if self.station is not None:
             self.station += speed * dt
         if fix is not None:
@@ -77,16 +81,18 @@ class Localiser:
         return Localisation(self.station, reason == "ok", reason)
 
     def _fold(self, now: float, fix: GpsFix, speed: float) -> None:
-        cfg = self.cfg
+        cfg, route = self.cfg, self.route
+        if route is None:
+            return
         if fix.solution_type < cfg.min_solution_type or fix.satellites < cfg.min_satellites:
             self._reject(f"fix quality {fix.solution_type}/{fix.satellites} sats")
             return
-        east, north = self.route.from_latlon_min(fix.lat_min, fix.lon_min)
-        s_fix, lateral = self.route.project(float(east), float(north), self.station)
+        east, north = route.from_latlon_min(fix.lat_min, fix.lon_min)
+        s_fix, lateral = route.project(float(east), float(north), self.station)
         if abs(lateral) > cfg.max_lateral_m and self.station is not None:
             # lost (the vehicle moved far from the dead-reckoned station, e.g. a lap
             # restart): search the whole route, re-acquire below through the innovation
-            s_fix, lateral = self.route.project(float(east), float(north))
+            s_fix, lateral = route.project(float(east), float(north))
         if abs(lateral) > cfg.max_lateral_m:
             self._reject(f"off route {lateral:.2f} m")
             return

@@ -38,27 +38,38 @@ class TraceError(ValueError):
     """The trace file cannot be written in the requested way (format, rotation)."""
 
 
+def check_trace_target(path: str | Path, max_bytes: int = 0) -> None:
+    """Raise TraceError unless `path` names a format (and rotation) the recorder writes."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in WRITE_FORMATS:
+        raise TraceError(f"{p.name}: unsupported trace format {suffix or '(none)'}; "
+                         f"use one of {', '.join(WRITE_FORMATS)}")
+    if max_bytes < 0:
+        raise TraceError(f"max_bytes must be >= 0, got {max_bytes}")
+    if max_bytes > 0 and suffix not in ROTATING_FORMATS:
+        raise TraceError(f"{p.name}: size rotation supports only "
+                         f"{', '.join(ROTATING_FORMATS)}")
+    if p.is_dir():
+        raise TraceError(f"{p}: is a folder, not a trace file")
+
+
 class TraceRecorder(can.Listener):
     """Bounded-queue trace writer: `record()` never blocks; `stop()` flushes and closes."""
 
     def __init__(self, path: str | Path, max_bytes: int = 0,
                  queue_size: int = DEFAULT_QUEUE_SIZE) -> None:
         self.path = Path(path)
-        suffix = self.path.suffix.lower()
-        if suffix not in WRITE_FORMATS:
-            raise TraceError(f"{self.path.name}: unsupported trace format {suffix or '(none)'}; "
-                             f"use one of {', '.join(WRITE_FORMATS)}")
-        if max_bytes < 0:
-            raise TraceError(f"max_bytes must be >= 0, got {max_bytes}")
-        if max_bytes > 0 and suffix not in ROTATING_FORMATS:
-            raise TraceError(f"{self.path.name}: size rotation supports only "
-                             f"{', '.join(ROTATING_FORMATS)}")
+        check_trace_target(self.path, max_bytes)
         if queue_size < 1:
             raise TraceError(f"queue_size must be >= 1, got {queue_size}")
         self.max_bytes = max_bytes
-        self._writer: can.io.generic.MessageWriter = (
-            can.SizedRotatingLogger(self.path, max_bytes=max_bytes) if max_bytes > 0
-            else can.Logger(self.path))
+        try:
+            self._writer: can.io.generic.MessageWriter = (
+                can.SizedRotatingLogger(self.path, max_bytes=max_bytes) if max_bytes > 0
+                else can.Logger(self.path))
+        except OSError as exc:
+            raise TraceError(f"{self.path}: cannot write ({exc.strerror or exc})") from exc
         self._queue: queue.Queue[object] = queue.Queue(maxsize=queue_size)
         self._lock = threading.Lock()
         self._closed = False

@@ -49,7 +49,9 @@ def test_syntax_error_and_missing_file(tmp_path: Path) -> None:
 
 
 def test_check_config_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["check-config", str(DEFAULT_CONFIG)]) == 0
+    passive = tmp_path / "passive.yaml"
+    passive.write_text("controller:\n  kind: passive\n")
+    assert main(["check-config", str(passive)]) == 0
     assert capsys.readouterr().out.startswith("OK")
     bad = tmp_path / "bad.yaml"
     bad.write_text("logging:\n  level: loud\n")

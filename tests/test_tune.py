@@ -11,6 +11,7 @@ import pytest
 import yaml
 
 from gateway.cli import main
+from gateway.common.route import straight_route
 from gateway.common.schema import ConfigError
 from gateway.config import DEFAULT_CONFIG, load_config
 from gateway.tools import runner as study
@@ -110,6 +111,8 @@ def test_best_yaml_is_a_valid_config_alone_and_merged(tmp_path: Path) -> None:
     assert alone.controller.nmpc.r_du == pytest.approx(1e-4)
     base = yaml.safe_load(DEFAULT_CONFIG.read_text(encoding="utf-8"))
     merged = tune.merge(base, yaml.safe_load(snippet))
+    merged["route"]["map"] = "route.csv"  # check-config loads it, beside the file
+    straight_route(20.0, 1.0, 0.0, 51.0, 0.0).save(tmp_path / "route.csv")
     (tmp_path / "merged.yaml").write_text(yaml.safe_dump(merged), encoding="utf-8")
     cfg = load_config(tmp_path / "merged.yaml")
     assert study.weights_of(cfg) == res.best.weights

@@ -24,6 +24,9 @@ T = TypeVar("T")
 class ConfigError(ValueError):
     """A configuration file is unreadable, has an unknown key, a wrong type or a bad value."""
 
+    kind = "config error"
+    """What the command line prints before the message."""
+
     def __init__(self, source: str, key: str, expected: str, got: object = None) -> None:
         self.source, self.key, self.expected = source, key, expected
         where = f"{source}: " + (f"key '{key}': " if key else "")
