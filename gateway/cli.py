@@ -16,13 +16,17 @@ from collections.abc import Sequence
 from importlib import metadata
 from typing import Any
 
+from gateway.common import log as glog
 from gateway.common.schema import ConfigError
 
 # (command, module, one-line help), in the order `--help` lists them.
 COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("run", "gateway.daemon",
      "run the gateway daemon on a CAN bus (the program that runs in the car)"),
-    ("check-config", "gateway.check_config", "validate a gateway configuration file"),
+    ("check-config", "gateway.check_config",
+     "check a gateway configuration as `run` does at start-up, or print the default"),
+    ("compile", "gateway.compile_cmd",
+     "compile the configured NMPC to C ahead of the first run (install step)"),
     ("plant", "sim.cli", "run the virtual quadricycle plant on a CAN bus"),
     ("demo", "gateway.tools.demo",
      "closed-loop demo: passive vs NMPC vs the physical bound (lockstep)"),
@@ -99,6 +103,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"quadgw: the command '{command}' cannot start: {exc}", file=sys.stderr)
         return 2
     args = parser.parse_args(args_in)
+    glog.on_progress(lambda text: print(f"quadgw: {text}", file=sys.stderr, flush=True))
     try:
         return int(args.func(args) or 0)
     except ConfigError as exc:

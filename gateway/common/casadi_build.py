@@ -14,9 +14,12 @@ import os
 import shutil
 import subprocess
 import tempfile
+import time
 from pathlib import Path
 
 import casadi as ca
+
+from gateway.common.log import progress
 
 _LOG = logging.getLogger("quadgw.build")
 _WARNED: set[str] = set()
@@ -58,12 +61,16 @@ def compiled(fn: ca.Function, cache_dir: Path | None = None, enable: bool = True
             cache.mkdir(parents=True, exist_ok=True)
             tmp_so = cache / f".{so_path.name}.{os.getpid()}.tmp"
             cmd = [cc, "-O2", "-fPIC", "-shared", str(src_path), "-o", str(tmp_so), "-lm"]
+            progress(f"compiling {fn.name()} to C ({len(source) // 1024} kB; once, then "
+                     f"cached in {cache}) ...")
+            t0 = time.monotonic()
             try:
                 subprocess.run(cmd, check=True, capture_output=True, timeout=600)
             except (OSError, subprocess.SubprocessError) as exc:
                 _warn_once(fn.name(), f"compilation failed ({exc}); using the interpreted function")
                 return fn
             os.replace(tmp_so, so_path)
+            progress(f"compiled {fn.name()} in {time.monotonic() - t0:.0f} s")
     try:
         return ca.external(fn.name(), str(so_path))
     except RuntimeError as exc:

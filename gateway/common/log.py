@@ -58,3 +58,19 @@ class RateLimitedLog:
     def warning(self, key: str, message: str, **fields: object) -> bool:
         """Rate-limited warning."""
         return self.log(logging.WARNING, key, message, **fields)
+
+
+_PROGRESS: list[Callable[[str], None]] = []
+
+
+def on_progress(sink: Callable[[str], None] | None) -> None:
+    """Where `progress` lines go (the command line prints them on stderr); None: the log."""
+    _PROGRESS[:] = [] if sink is None else [sink]
+
+
+def progress(text: str) -> None:
+    """A line that tells a waiting user what is happening (a compile, a long step)."""
+    if _PROGRESS:
+        _PROGRESS[0](text)
+    else:
+        logging.getLogger("quadgw.progress").info(text)
