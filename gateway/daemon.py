@@ -275,15 +275,19 @@ def open_checked(cfg: GatewayConfig, source: str) -> can.BusABC:
     try:
         return open_bus(cfg)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
-        ch, where = cfg.bus.channel, f"bus.channel in {source}, or --channel"
-        if cfg.bus.interface == "socketcan" and not Path("/sys/class/net", ch).exists():
-            vcan = ("sudo modprobe vcan && sudo ip link add dev vcan0 type vcan && "
-                    "sudo ip link set up vcan0")
-            fix = (f"create it with: {vcan.replace('vcan0', ch)}" if ch.startswith("vcan")
-                   else f"check the CAN adapter and its driver, or on a bench use vcan0: {vcan}")
-            raise BusError(f"no CAN interface '{ch}' on this machine ({where}); {fix}") from exc
-        raise BusError(f"cannot open {cfg.bus.interface} channel '{ch}' ({where}): "
-                       f"{exc}") from exc
+        raise BusError(bus_failure(cfg.bus.interface, cfg.bus.channel, exc,
+                                   f"bus.channel in {source}, or --channel")) from exc
+
+
+def bus_failure(interface: str, channel: str, exc: BaseException, where: str) -> str:
+    """Why a bus did not open: a missing SocketCAN interface is named with its fix."""
+    if interface == "socketcan" and not Path("/sys/class/net", channel).exists():
+        vcan = "sudo modprobe vcan && sudo ip link add dev vcan0 type vcan && " \
+               "sudo ip link set up vcan0"
+        fix = (f"create it with: {vcan.replace('vcan0', channel)}" if channel.startswith("vcan")
+               else f"check the CAN adapter and its driver, or on a bench use vcan0: {vcan}")
+        return f"no CAN interface '{channel}' on this machine ({where}); {fix}"
+    return f"cannot open {interface} channel '{channel}' ({where}): {exc}"
 
 
 def _build(cfg: GatewayConfig, route: RouteMap | None) -> GatewayCore:

@@ -110,3 +110,13 @@ def test_print_default(capsys: pytest.CaptureFixture[str]) -> None:
     assert capsys.readouterr().out == DEFAULT_CONFIG.read_text(encoding="utf-8")
     assert main(["check-config"]) == 2
     assert "--print-default" in _one_line(capsys)
+
+
+def test_log_leaves_no_file_when_the_bus_cannot_open(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "rec.blf"
+    assert main(["log", "--interface", "socketcan", "--channel", "vcan95",
+                 "--out", str(out)]) == 2
+    line = _one_line(capsys)
+    assert "no CAN interface 'vcan95'" in line and "modprobe vcan" in line
+    assert not out.exists()

@@ -23,7 +23,7 @@ from typing import Any
 import can
 
 from gateway.common.log import kv
-from gateway.trace import DEFAULT_QUEUE_SIZE, TraceRecorder
+from gateway.trace import DEFAULT_QUEUE_SIZE, TraceRecorder, check_trace_target
 
 _LOG = logging.getLogger("quadgw.logcmd")
 
@@ -180,20 +180,27 @@ def _run(args: argparse.Namespace) -> int:
         from gateway.common.log import setup
         setup("info")
     try:
-        recorder = TraceRecorder(args.out, max_bytes=args.max_bytes, queue_size=args.queue_size)
-    except (ValueError, OSError) as exc:
+        check_trace_target(args.out, args.max_bytes)
+    except ValueError as exc:
         err(f"quadgw log: {exc}")
         return 2
 
     def open_bus() -> can.BusABC:
         return can.Bus(interface=args.interface, channel=args.channel)
 
-    try:
+    try:  # the bus first: no empty trace file is left behind when it cannot be opened
         bus = open_bus()
     except (can.CanError, OSError, ValueError, ImportError) as exc:
-        recorder.stop()
-        err(f"quadgw log: cannot open {args.interface} channel {args.channel}: {exc}")
-        return 1
+        from gateway.daemon import bus_failure
+
+        err(f"quadgw log: {bus_failure(args.interface, args.channel, exc, '--channel')}")
+        return 2
+    try:
+        recorder = TraceRecorder(args.out, max_bytes=args.max_bytes, queue_size=args.queue_size)
+    except (ValueError, OSError) as exc:
+        _shutdown(bus)
+        err(f"quadgw log: {exc}")
+        return 2
     stop = threading.Event()
     try:
         with stop_on_signals(stop):
