@@ -109,6 +109,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"quadgw: {exc.kind}: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # an output that cannot be written, a file that vanished
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"quadgw {command}: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         return 130
 

@@ -24,6 +24,7 @@ from gateway.common.codec import Codec
 from gateway.common.e2e import next_counter
 from gateway.common.log import RateLimitedLog
 from gateway.common.messages import MessageSpec
+from gateway.common.schema import ConfigError
 from sim import vehicle as veh
 from sim.inverter import Inverter
 from sim.params import PlantParams
@@ -200,10 +201,21 @@ class PlantNode:
         self.wheel_speed = self.wheels.update(now + self._edge_t, np.hstack((angles0[:, None],
                                                                              traj)))
         self.gps.record(self.t, float(x[veh.XB]), float(x[veh.VXB]))
+        self._check_on_route(float(x[veh.XB]))
         self._record(x)
         self.driver, self.request, self.comfort = driver_step(
             self.scenario.driver, self.driver, self.t, float(x[veh.VXB]), float(x[veh.XB]))
         self._emit()
+
+    def _check_on_route(self, station: float) -> None:
+        """A drive that leaves its surveyed route (front axle past the end) is an error of
+        the scenario: the GPS, the road and the preview have nothing there."""
+        end = float(self.scenario.route.station[-1])
+        if station + self.params.geometry.cg_to_front_m > end:
+            raise ConfigError(self.scenario.source, "route.length_m",
+                              f"a route longer than the drive (the car reaches its end, "
+                              f"{end:g} m, at t = {self.t:.2f} s of duration_s "
+                              f"{self.scenario.duration_s:g} s)")
 
     def _record(self, x: FloatArray) -> None:
         if self._n_rows == self._rows.shape[0]:

@@ -244,10 +244,18 @@ class PlantParams:
         return math.radians(self.drivetrain.backlash_total_deg) / 2.0
 
 
-def load_params(path: str | Path | None = None) -> PlantParams:
-    """Read and validate a plant parameter file (default: the shipped nominal vehicle)."""
+def load_params(path: str | Path | None = None, *, over_default: bool = True) -> PlantParams:
+    """Read and validate a plant parameter file (default: the shipped nominal vehicle).
+
+    A file names only the keys it changes: the others keep the shipped nominal vehicle's
+    values (as the gateway config does), unless `over_default` is False (a preset, which
+    names every key it needs).
+    """
     src = str(path or DEFAULT_PARAMS)
-    params = load_dataclass(PlantParams, read_yaml(src), src)
+    base = None
+    if path is not None and over_default and Path(path) != DEFAULT_PARAMS:
+        base = load_params(None)
+    params = load_dataclass(PlantParams, read_yaml(src), src, base=base)
     _check(params, src)
     return params
 
@@ -272,7 +280,7 @@ def load_preset(name_or_path: str | Path) -> PlantParams:
     path = Path(name_or_path)
     if path.suffix or path.exists():
         return load_params(path)
-    return load_params(preset_path(str(name_or_path)))
+    return load_params(preset_path(str(name_or_path)), over_default=False)
 
 
 def _check(p: PlantParams, src: str) -> None:

@@ -142,7 +142,7 @@ def test_missing_required_signal_is_an_error(tmp_path: Path,
     synth_trace(path, 1.0, duration=1.0, imu=False)
     with pytest.raises(analyze.AnalysisError, match="AccelLongitudinal"):
         analyze.analyze_trace(path)
-    assert main(["analyze", str(path)]) == 1
+    assert main(["analyze", str(path)]) == 2
     assert "AccelLongitudinal" in capsys.readouterr().err
 
 

@@ -65,10 +65,12 @@ def iter_frames(path: str | Path, warnings: list[str] | None = None) -> Iterator
     `warnings` is given, appends a line to it.
     """
     p = Path(path)
+    if p.is_file() and p.stat().st_size == 0:
+        raise AnalysisError(f"{p}: cannot read trace: the file is empty")
     try:
         reader = can.LogReader(p)
-    except (OSError, ValueError, NotImplementedError) as exc:
-        raise AnalysisError(f"{p}: cannot read trace: {exc}") from exc
+    except Exception as exc:  # each format's reader fails its own way on garbage
+        raise AnalysisError(f"{p}: cannot read trace: {_reason(exc)}") from exc
     count = 0
     try:
         for msg in reader:
@@ -79,6 +81,14 @@ def iter_frames(path: str | Path, warnings: list[str] | None = None) -> Iterator
             warnings.append(f"read stopped after {count} frames: {exc!r}")
     finally:
         reader.stop()
+
+
+def _reason(exc: BaseException) -> str:
+    """One line for a reader's error (an OS error by its text, others by their message)."""
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror
+    text = str(exc).strip().splitlines()
+    return f"not a readable trace of this format ({type(exc).__name__}: {text[0] if text else ''})"
 
 
 def read_trace(path: str | Path, codec: Codec | None = None,

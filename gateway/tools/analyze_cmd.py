@@ -80,20 +80,28 @@ def _run(args: argparse.Namespace) -> int:
                 codec=codec, progress=err))
     except (AnalysisError, ValueError) as exc:
         err(f"quadgw analyze: {exc}")
-        return 1
+        return 2
     for label, r in zip(labels, results, strict=True):
         if r.trace.bad:
             err(f"analyze: {label}: {r.trace.bad_total} bad frames ({bad_text(r.trace.bad)})")
         for w in r.warnings:
             err(f"analyze: {label}: warning: {w}")
-    if args.csv:
-        for r, out in zip(results, csv_paths(args.csv, len(results)), strict=True):
-            write_csv(r, out)
-            err(f"analyze: wrote {out}")
-    if args.plot:
-        plot_comparison(results, args.plot, labels=["passive", "NMPC"][:len(results)]
-                        if len(results) == 2 else labels)
-        err(f"analyze: wrote {args.plot}")
+    try:
+        if args.csv:
+            for r, out in zip(results, csv_paths(args.csv, len(results)), strict=True):
+                write_csv(r, out)
+                err(f"analyze: wrote {out}")
+        if args.plot:
+            plot_comparison(results, args.plot, labels=["passive", "NMPC"][:len(results)]
+                            if len(results) == 2 else labels)
+            err(f"analyze: wrote {args.plot}")
+    except OSError as exc:
+        err(f"quadgw analyze: cannot write {exc.filename or 'the output'}: "
+            f"{exc.strerror or exc}")
+        return 2
+    except ValueError as exc:  # matplotlib: an image format it does not write
+        err(f"quadgw analyze: cannot write {args.plot}: {exc}")
+        return 2
     if args.json:
         print(json.dumps(to_json(results), indent=2, allow_nan=False))
     else:

@@ -13,11 +13,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from gateway.common.codec import Codec
+from gateway.common.schema import ConfigError
 from gateway.config import load_config
 from gateway.tools import kpi
 from gateway.tools.runs import add_run_arguments, run_and_analyze
@@ -55,7 +57,13 @@ def _run(args: argparse.Namespace) -> int:
     params = load_params(args.plant_params)
     scenario = load_scenario(args.scenario)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError("--out", "", f"a folder that can be created ({exc.strerror})",
+                          str(out)) from exc
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise ConfigError("--out", "", "a writable folder", str(out))
     codec = Codec()
     passive_cfg = replace(cfg, controller=replace(cfg.controller, kind="passive"))
     runs = [run_and_analyze("passive", passive_cfg, scenario, params, args.seed, out,
