@@ -13,13 +13,15 @@ from pathlib import Path
 from typing import Any
 
 from gateway.common.codec import Codec
-from gateway.tools import kpi
+from gateway.tools import event, kpi
 from gateway.tools.analyze import (
     AnalysisError,
+    TraceResult,
     analyze_trace,
     bad_text,
     csv_paths,
     format_table,
+    read_trace,
     to_json,
     write_csv,
 )
@@ -36,9 +38,12 @@ def add_subparser(sub: Any) -> None:
                     "wheel and compute the KPIs of eqs 45-48 against the eq-37 reference in "
                     "the window from --window-before m ahead of the road event (front axle) "
                     "to --window-after m past the rear axle leaving it. The event is given "
-                    "with --event-m or found in the front suspension travels. With TRACE2 "
-                    "(the controlled run; TRACE is then the passive one) the percent "
-                    "reduction of every KPI is printed too.")
+                    "with --event-m, taken from the road heights of --route, or found in "
+                    "the front suspension travels of TRACE. With TRACE2 (the controlled "
+                    "run; TRACE is then the passive one) both are evaluated in that one "
+                    "window (a detected event is placed on TRACE2 by its GPS track) and the "
+                    "percent reduction of every KPI is printed too; without an event no "
+                    "reduction is computed (exit 2).")
     p.add_argument("trace", metavar="TRACE", help="trace file (passive run if TRACE2 given)")
     p.add_argument("trace2", metavar="TRACE2", nargs="?", help="controlled run to compare")
     p.add_argument("--plot", metavar="FILE.png", help="write the Fig. 27 style plot")
@@ -49,6 +54,9 @@ def add_subparser(sub: Any) -> None:
     p.add_argument("--event-m", metavar="A:B", type=_event_arg,
                    help="road event span in metres of travelled distance (front axle) "
                         "instead of detecting it")
+    p.add_argument("--route", metavar="CSV",
+                   help="route map whose road event (heights off the flat) sets the window; "
+                        "placed on each trace by its GPS fixes")
     p.add_argument("--window-before", type=float, default=kpi.DEFAULT_WINDOW_BEFORE_M,
                    metavar="M", help="window start ahead of the event (default 1 m)")
     p.add_argument("--window-after", type=float, default=kpi.DEFAULT_WINDOW_AFTER_M,
@@ -56,6 +64,47 @@ def add_subparser(sub: Any) -> None:
     p.add_argument("--accel-cutoff", type=float, default=kpi.DEFAULT_ACCEL_CUTOFF_HZ,
                    metavar="HZ", help="low-pass of the wheel-speed acceleration (default 10)")
     p.set_defaults(func=_run)
+
+
+def _analyze_all(args: argparse.Namespace, paths: list[str], err: Any) -> list[TraceResult]:
+    """Every trace analysed in one event window: --event-m, the route map's event, or the
+    event detected on the first trace placed on the others by their GPS tracks."""
+    codec = Codec()
+    traces = [read_trace(p, codec, err) for p in paths]
+
+    def one(i: int, ev: kpi.RoadEvent | None) -> TraceResult:
+        return analyze_trace(traces[i], ev, args.window_before, args.window_after,
+                             args.accel_cutoff)
+
+    if args.event_m is not None:
+        return [one(i, args.event_m) for i in range(len(traces))]
+    if args.route is not None:
+        from gateway.common.route import RouteMap
+        from gateway.config import load_config
+
+        route = RouteMap.load(args.route)
+        s0, s1 = event.route_event(route, load_config().controller.model.cg_to_front)
+        out = []
+        for i in range(len(traces)):
+            probe = one(i, kpi.RoadEvent(0.0, 0.0))
+            off = event.station_offset(probe, route, s0)
+            out.append(one(i, kpi.RoadEvent(s0 - off, s1 - off)))
+        return out
+    first = one(0, None)
+    if first.event is None and len(traces) > 1:
+        raise AnalysisError(f"{first.trace.path}: no road event found, so no window to "
+                            "compare the traces in; give it with --event-m START:END or "
+                            "--route CSV")
+    results = [first]
+    for i in range(1, len(traces)):
+        if first.event is None:  # pragma: no cover (raised above for two traces)
+            break
+        placed, warning = event.place(first, one(i, first.event), first.event)
+        r = one(i, placed)
+        if warning:
+            r.warnings.append(warning)
+        results.append(r)
+    return results
 
 
 def _event_arg(text: str) -> kpi.RoadEvent:
@@ -71,13 +120,8 @@ def _run(args: argparse.Namespace) -> int:
 
     paths = [args.trace] + ([args.trace2] if args.trace2 else [])
     labels = ["passive", "controlled"] if len(paths) == 2 else [Path(args.trace).name]
-    codec = Codec()
-    results = []
     try:
-        for path in paths:
-            results.append(analyze_trace(
-                path, args.event_m, args.window_before, args.window_after, args.accel_cutoff,
-                codec=codec, progress=err))
+        results = _analyze_all(args, paths, err)
     except (AnalysisError, ValueError) as exc:
         err(f"quadgw analyze: {exc}")
         return 2
