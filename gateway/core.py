@@ -28,6 +28,7 @@ from gateway.safety import (
     LimiterState,
     SafetyInputs,
     SafetyState,
+    fault_names,
     limit_correction,
     step_state,
 )
@@ -245,7 +246,7 @@ class GatewayCore:
             if bit and faults & bit and bit.name:
                 c.faults_seen[bit.name] = c.faults_seen.get(bit.name, 0) + 1
         if faults != self.last.faults and faults & ~FaultBit.LOCALISATION:
-            self._rlog.warning("faults:" + str(int(faults)), "faults", bits=str(faults),
+            self._rlog.warning("faults:" + str(int(faults)), "faults", bits=fault_names(faults),
                                state=state.name)
         self.last = CycleRecord(t=now, state=state, faults=faults, correction=corr,
                                 requested=out.correction, station=loc.station,

@@ -47,6 +47,12 @@ class FaultBit(enum.IntFlag):
     BAD_FRAME = 1 << 11  # wrong DLC or out-of-range value on a needed message
 
 
+def fault_names(bits: int) -> str:
+    """The set bits by name, lowest first, joined by '|' ('NONE' when none is set)."""
+    names = [b.name for b in FaultBit if b and bits & b and b.name]
+    return "|".join(names) if names else "NONE"
+
+
 # Conditions that keep the gateway out of ACTIVE without being a fault of the gateway.
 SOFT_FAULTS = FaultBit.LOCALISATION
 HARD_FAULTS = FaultBit(~SOFT_FAULTS & 0xFFFF)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import cantools
 import pytest
@@ -64,6 +65,28 @@ def test_gateway_state_values_are_the_dbc_value_table() -> None:
     from gateway.safety import GwState
 
     assert {s.name.lower(): int(s) for s in GwState} == _choices("GW_Status", "GatewayState")
+
+
+def test_fault_bits_are_the_dbc_value_table() -> None:
+    from gateway.safety import FaultBit
+
+    assert {b.name.lower(): int(b) for b in FaultBit if b and b.name} == _choices(
+        "GW_Status", "FaultBits")
+
+
+def test_faults_are_logged_by_name(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                   ) -> None:
+    from gateway.cli import main
+    from gateway.safety import FaultBit, fault_names
+
+    assert fault_names(415) == ("WHEEL_SPEED|SUSPENSION|GPS|TORQUE_REQUEST|INVERTER|"
+                                "OVERRUN|LOCALISATION")
+    assert fault_names(FaultBit.NONE) == "NONE"
+    cfg = tmp_path / "gw.yaml"
+    cfg.write_text("controller:\n  kind: passive\nbus:\n  channel: faults-by-name\n")
+    assert main(["run", "--config", str(cfg), "--duration", "0.1"]) == 0  # nothing on the bus
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if " faults bits=" in ln]
+    assert lines and all("bits=WHEEL_SPEED|" in ln for ln in lines), lines
 
 
 def test_inverter_fault_state_is_the_dbc_value() -> None:
