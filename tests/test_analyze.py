@@ -107,9 +107,10 @@ def test_cli_json_csv_and_plot(pair: tuple[Path, Path], tmp_path: Path,
     assert doc["traces"][0]["event_detected"] is True
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     header = (tmp_path / "sig_passive.csv").read_text().splitlines()[0].split(",")
-    assert header[:2] == ["time_s", "distance_m"]
-    assert "WheelSpeeds.WheelSpeedFL" in header and "IMU_Accel.AccelLongitudinal" in header
-    assert not any(h.endswith((".CRC", ".AliveCounter")) for h in header)
+    assert header[:2] == ["time [s]", "distance [m]"]
+    assert "WheelSpeeds.WheelSpeedFL [rad/s]" in header
+    assert "IMU_Accel.AccelLongitudinal [m/s^2]" in header
+    assert not any(".CRC" in h or ".AliveCounter" in h for h in header)
     ctrl = (tmp_path / "sig_controlled.csv").read_text().splitlines()[0]
     assert "GW_TorqueCorrection.TorqueCorrection" in ctrl
 

@@ -308,15 +308,52 @@ def bad_text(bad: Counter[str]) -> str:
     return ", ".join(f"{k} {v}" for k, v in sorted(bad.items()))
 
 
-def write_csv(result: TraceResult, path: str | Path) -> None:
-    """Every decoded signal on the grid (`Message.Signal` columns), with time and distance."""
+def derived_columns(result: TraceResult) -> dict[str, FloatArray]:
+    """What the KPIs and the plot are computed from, on the grid, by CSV header (with unit):
+    speed and acceleration from the FL wheel, the eq-37 reference, the errors against it,
+    the reference speed and the speed oscillation in the KPI window (NaN outside), the
+    correction in force and a 0/1 mask of the KPI window."""
+    sig = result.signals
+    win = kpi.window_slice(result.distance, result.window)
+    mask = np.zeros_like(result.grid.t)
+    mask[win] = 1.0
+    v_ref = np.full_like(result.grid.t, np.nan)
+    v_ref[win] = kpi.reference_speed(sig.torque_request[win], float(result.speed[win.start]),
+                                     sig.dt, sig.vp)
+    return {
+        "speed_fl [m/s]": result.speed,
+        "accel_fl [m/s^2]": result.accel_wheel,
+        "accel_body [m/s^2]": sig.accel_body,
+        "accel_ref [m/s^2]": result.accel_ref,
+        "acc_error [m/s^2]": sig.accel_body - result.accel_ref,
+        "wheel_acc_error [m/s^2]": result.accel_wheel - result.accel_ref,
+        "speed_ref [m/s]": v_ref,
+        "speed_osc [m/s]": result.speed - v_ref,
+        "correction_in_force [N m]": result.correction,
+        "kpi_window [0/1]": mask,
+    }
+
+
+def write_csv(result: TraceResult, path: str | Path, codec: Codec | None = None) -> None:
+    """Every decoded signal on the grid (`Message.Signal [unit]` columns, units from the
+    DBC), with time, distance and the derived quantities (`derived_columns`)."""
+    units = _units(codec or Codec())
     names = list(result.grid.columns)
-    cols = [result.grid.t, result.distance] + [result.grid.columns[n] for n in names]
+    derived = derived_columns(result)
+    cols = ([result.grid.t, result.distance] + [result.grid.columns[n] for n in names]
+            + list(derived.values()))
+    header = (["time [s]", "distance [m]"] + [f"{n} [{units.get(n) or '-'}]" for n in names]
+              + list(derived))
     with Path(path).open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["time_s", "distance_m", *names])
+        w.writerow(header)
         for row in zip(*cols, strict=True):
             w.writerow([f"{v:.9g}" for v in row])
+
+
+def _units(codec: Codec) -> dict[str, str]:
+    return {f"{m.name}.{sig.name}": sig.unit or "" for m in codec.db.messages
+            for sig in m.signals}
 
 
 def csv_paths(path: str | Path, n: int) -> list[Path]:

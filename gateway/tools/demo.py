@@ -74,7 +74,8 @@ def _run(args: argparse.Namespace) -> int:
 
         runs.append(bound_run(cfg, scenario, params, args.seed, out, runs[1], codec))
     plot = out / "demo.png"
-    plot_comparison([r.result for r in runs], plot, [r.label for r in runs])
+    plot_comparison([r.result for r in runs], plot, [r.label for r in runs],
+                    title=f"scenario {scenario.name}")
     k = {r.label: r.result.kpis for r in runs}
     report: dict[str, Any] = {
         "scenario": scenario.name,

@@ -25,11 +25,14 @@ _MARGIN_M = 2.0
 
 
 def plot_comparison(results: Sequence[TraceResult], path: str | Path,
-                    labels: Sequence[str] | None = None, dpi: int = 120) -> None:
+                    labels: Sequence[str] | None = None, dpi: int = 120,
+                    title: str | None = None) -> None:
     """Write the Fig. 27 style PNG of one or more analysed traces to `path`.
 
     Traces after the first are shifted in distance so that their detected events line
-    up with the first one's (the shift is given in the legend when not negligible).
+    up with the first one's (the shift is given in the legend when not negligible). The
+    title is `title` (e.g. the scenario) and the traces' labels and files; every trace's
+    event is shaded in its colour; the legends sit beside the plots, off the data.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -41,7 +44,7 @@ def plot_comparison(results: Sequence[TraceResult], path: str | Path,
     labels = list(labels) if labels is not None else [r.trace.path.name for r in results]
     if len(labels) != len(results):
         raise ValueError("one label per trace")
-    fig = Figure(figsize=(9.0, 10.0), layout="constrained")
+    fig = Figure(figsize=(11.5, 10.0), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(4, 1, sharex=True)
     ax_acc, ax_v, ax_susp, ax_tc = axes
@@ -65,13 +68,16 @@ def plot_comparison(results: Sequence[TraceResult], path: str | Path,
                   label=f"{tag}: reference")
         ax_susp.plot(s, r.column(SIG_SUSP["RL"]), color=colour, lw=1.2, label=tag)
         ax_tc.plot(s, r.correction, color=colour, lw=1.2, label=tag)
+        if r.event is not None:  # this trace's event: front axle, then rear axle
+            wb = r.signals.vp.wheelbase
+            for ax in axes:
+                ax.axvspan(r.event.start_m + shift, r.event.end_m + shift, color=colour,
+                           alpha=0.16, lw=0)
+                ax.axvspan(r.event.start_m + shift + wb, r.event.end_m + shift + wb,
+                           color=colour, alpha=0.08, lw=0)
     first = results[0]
     lo, hi = first.window
     for ax in axes:
-        if ref_event is not None:
-            wb = first.signals.vp.wheelbase
-            ax.axvspan(ref_event.start_m, ref_event.end_m, color="0.85", lw=0)
-            ax.axvspan(ref_event.start_m + wb, ref_event.end_m + wb, color="0.65", lw=0)
         for x in (lo, hi):
             ax.axvline(x, color="0.4", lw=0.7, ls="-.")
         ax.grid(True, lw=0.4, alpha=0.6)
@@ -82,13 +88,14 @@ def plot_comparison(results: Sequence[TraceResult], path: str | Path,
     ax_tc.set_xlabel("travelled distance s [m] (front axle)")
     ax_tc.set_xlim(lo - _MARGIN_M, hi + _MARGIN_M)
     _autoscale_y(axes, lo - _MARGIN_M, hi + _MARGIN_M)
-    ax_acc.legend(fontsize=7, ncol=2, loc="best")
-    for ax in axes[1:]:
-        ax.legend(fontsize=7, loc="best")
-    title = "road event: light = front axle, grey = rear axle; dash-dot: KPI window"
-    if ref_event is None:
-        title = "no road event located: KPI window = whole trace"
-    fig.suptitle(title, fontsize=9)
+    for ax in axes:
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+    traces = ", ".join(f"{lab} ({r.trace.path.name})"
+                       for lab, r in zip(labels, results, strict=True))
+    note = ("road event shaded per trace: darker = front axle, lighter = rear axle; "
+            "dash-dot: KPI window" if ref_event is not None
+            else "no road event located: KPI window = whole trace")
+    fig.suptitle(f"{title + ': ' if title else ''}{traces}\n{note}", fontsize=9)
     fig.savefig(str(path), dpi=dpi)
 
 
