@@ -168,3 +168,18 @@ def test_real_two_point_grid_local_pool_equals_dask_cluster(tmp_path: Path) -> N
     assert (tmp_path / "dask" / "tune.csv").read_text(encoding="utf-8") == local
     assert ((tmp_path / "dask" / "best.yaml").read_text(encoding="utf-8")
             == (tmp_path / "local" / "best.yaml").read_text(encoding="utf-8"))
+
+
+@pytest.mark.parametrize("command", ["tune", "sweep"])
+def test_scheduler_without_dask_names_the_extra(command: str, monkeypatch: pytest.MonkeyPatch,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    import sys
+
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)  # as on a plain install
+    argv = ([command, "--scheduler", "tcp://127.0.0.1:1", "--grid", "q_acc=1,3"]
+            if command == "tune" else
+            [command, "--scheduler", "tcp://127.0.0.1:1", "--param", "mass",
+             "--values", "500"])
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "quadgw[cluster]" in err[0] and "Traceback" not in err[0]

@@ -232,11 +232,19 @@ def parallel_map(fn: Callable[[S, U], R], setup: S, units: Sequence[U], *,
     return [results[i] for i in range(len(units))]
 
 
+def require_dask() -> Any:
+    """The `dask.distributed` module, or a ConfigError naming the extra that installs it."""
+    try:
+        import dask.distributed
+    except ImportError as exc:
+        raise ConfigError("--scheduler", "", "the Dask client, which a plain install lacks: "
+                          "pip install 'quadgw[cluster]'") from exc
+    return dask.distributed
+
+
 def _dask_map(fn: Callable[[S, U], R], setup: S, units: Sequence[U], scheduler: Any,
               progress: Progress | None) -> list[R]:
-    import dask.distributed
-
-    dd: Any = dask.distributed  # untyped
+    dd: Any = require_dask()  # untyped
     own = isinstance(scheduler, str)
     try:
         client = dd.Client(scheduler, timeout="20s") if own else scheduler

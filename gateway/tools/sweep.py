@@ -335,6 +335,8 @@ def _run(args: argparse.Namespace) -> int:
     from sim.params import load_params
 
     glog.setup("warning")
+    if args.scheduler:
+        study.require_dask()  # before any work: a plain install has no Dask client
     if args.all and args.values:
         raise ConfigError("--values", "", "no --values with --all (each parameter has its own)")
     cfg = load_config(args.config)

@@ -280,6 +280,8 @@ def _run(args: argparse.Namespace) -> int:
     from sim.params import load_params
 
     glog.setup("warning")
+    if args.scheduler:
+        study.require_dask()  # before any work: a plain install has no Dask client
     grid = parse_grid(args.grid)
     cfg = load_config(args.config)
     if cfg.controller.kind != "nmpc":
