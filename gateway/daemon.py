@@ -215,12 +215,18 @@ def add_subparser(sub: Any) -> None:
                     "request and inverter frames, estimate, localise on the route map, "
                     "preview the road, solve the NMPC and send the torque correction at the "
                     "DBC's 100 Hz, with the status frame at 10 Hz. Stops cleanly on "
-                    "SIGTERM/SIGINT (a final zero correction is sent).")
+                    "SIGTERM/SIGINT (a final zero correction is sent). The NMPC needs a "
+                    "surveyed route map (route.map or --route; `quadgw plant --write-route "
+                    "FILE` writes a scenario's); controller.kind passive runs without one. "
+                    "Every input is checked first (as `quadgw check-config`), then the bus "
+                    "is opened, then the NMPC is built (compiled to C the first time: run "
+                    "`quadgw compile` ahead).")
     p.add_argument("--config", metavar="FILE", help="YAML configuration (default: packaged)")
     p.add_argument("--interface", choices=("virtual", "socketcan"),
                    help="override bus.interface")
     p.add_argument("--channel", help="override bus.channel (e.g. can0, vcan0)")
-    p.add_argument("--route", metavar="CSV", help="override route.map")
+    p.add_argument("--route", metavar="CSV",
+                   help="override route.map: the route map CSV (needed by the NMPC)")
     p.add_argument("--time-scale", type=float, metavar="S",
                    help="override loop.time_scale (stretch every period by S)")
     p.add_argument("--trace", metavar="FILE", help="override logging.trace (record frames)")

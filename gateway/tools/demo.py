@@ -106,12 +106,14 @@ def _clean(obj: Any) -> Any:
 
 def _table(rep: dict[str, Any]) -> str:
     cols = [c for c in ("passive", "nmpc", "bound") if rep.get(c) is not None]
+    names = {key: f"{key} [{kpi.KPI_UNITS[key]}]" for key in kpi.KPI_KEYS}
+    w = max(len(n) for n in names.values()) + 1
     lines = [f"scenario {rep['scenario']}: KPIs in the event window (paper eqs 45-48)",
-             f"{'KPI':<22}" + "".join(f"{c:>11}" for c in cols)
+             f"{'KPI':<{w}}" + "".join(f"{c:>11}" for c in cols)
              + f"{'NMPC red.':>11}" + (f"{'bound red.':>11}{'of bound':>10}"
                                        if "bound" in cols else "")]
     for key in kpi.KPI_KEYS:
-        row = f"{key + ' [' + kpi.KPI_UNITS[key] + ']':<22}"
+        row = f"{names[key]:<{w}}"
         row += "".join(f"{rep[c][key]:>11.4f}" for c in cols)
         row += f"{rep['reduction_pct']['nmpc'][key]:>10.1f}%"
         if "bound" in cols:

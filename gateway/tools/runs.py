@@ -75,10 +75,17 @@ def progress(text: str, command: str = "demo") -> None:
 
 def add_run_arguments(p: Any, out_default: str) -> None:
     """The options shared by the lockstep experiment commands (demo, bound)."""
+    from sim.scenario import list_scenarios
+
     p.add_argument("--scenario", default="zebra-bump", metavar="NAME",
-                   help="scenario name or YAML file (default: zebra-bump)")
+                   help="scenario: " + ", ".join(list_scenarios())
+                        + ", or a YAML file (default: zebra-bump)")
     p.add_argument("--config", metavar="FILE", help="gateway configuration (default: packaged)")
-    p.add_argument("--plant-params", metavar="FILE", help="plant parameter file")
-    p.add_argument("--seed", type=int, default=0, help="random seed of the plant's sensors")
-    p.add_argument("--out", default=out_default, metavar="DIR", help="output folder")
+    p.add_argument("--plant-params", metavar="FILE",
+                   help="plant parameter file; keys it does not name keep the packaged "
+                        "nominal values (default: packaged)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="random seed of the plant's sensors (default: 0)")
+    p.add_argument("--out", default=out_default, metavar="DIR",
+                   help=f"output folder (default: {out_default})")
     p.add_argument("--json", action="store_true", help="print one JSON object")

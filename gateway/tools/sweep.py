@@ -45,7 +45,7 @@ class SweepParam:
     factors: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0)
 
 
-# The issue's list, in its order (paper Section 5.4: tau_m, J_eq, k_hs, 2 alpha; plus the
+# The swept parameters, in order (paper Section 5.4: tau_m, J_eq, k_hs, 2 alpha; plus the
 # pure delay, the mass and the speed of Section 5.3).
 PARAMS: dict[str, SweepParam] = {p.name: p for p in (
     SweepParam("motor_lag", "inverter.lag_s", "s", "motor lag tau_m",
@@ -306,7 +306,7 @@ def add_subparser(sub: Any) -> None:
     """Register the `sweep` subcommand."""
     p = sub.add_parser(
         "sweep",
-        description="Vary one plant parameter (or each of the issue's list with --all), run "
+        description="Vary one plant parameter (or, with --all, each of the parameters below), run "
                     "the passive and the NMPC closed loop on the changed plant with the "
                     "controller unchanged, and write OUT/sweep.csv and OUT/sweep.png (KPI "
                     "reductions vs value, paper Fig. 14 style). Parameters: "
@@ -322,8 +322,10 @@ def add_subparser(sub: Any) -> None:
                    help="scenario name or YAML file (default zebra-bump)")
     p.add_argument("--seed", type=int, default=0, help="sensor seed of every run (default 0)")
     p.add_argument("--jobs", type=int, metavar="N", help="local processes (default: all cores)")
-    p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask cluster instead")
-    p.add_argument("--out", default="out/sweep", metavar="DIR", help="output folder")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on a Dask cluster instead (needs the quadgw[cluster] extra)")
+    p.add_argument("--out", default="out/sweep", metavar="DIR",
+                   help="output folder (default out/sweep)")
     p.add_argument("--config", metavar="FILE", help="gateway configuration (default: packaged)")
     p.add_argument("--plant-params", metavar="FILE", help="plant parameter file")
     p.set_defaults(func=_run)
