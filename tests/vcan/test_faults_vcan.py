@@ -169,6 +169,11 @@ def check_zero_within_one_period(bench: VcanBench, r: Reaction) -> None:
     assert r.zero.ts - r.t_bad <= 2.0 * wall_p, r
 
 
+def _bits(names: str) -> int:
+    """A logged `faults bits=NAME|NAME` value as the FaultBit number."""
+    return int(sum(FaultBit[n] for n in names.split("|") if n != "NONE"))
+
+
 def check_fault_and_recovery(bench: VcanBench, r: Reaction, bits: FaultBit, kind: str) -> None:
     scale = bench._current_scale()
     check_zero_within_one_period(bench, r)
@@ -177,7 +182,7 @@ def check_fault_and_recovery(bench: VcanBench, r: Reaction, bits: FaultBit, kind
     assert r.recovered.ts - r.t_bad >= (RECOVERY_S - bench.period) * scale, r
     assert r.fault_status.state == FAULT
     assert r.fault_status.faults & int(bits) == int(bits), r.fault_status  # GW_Status tells why
-    logged = [int(b) for b in re.findall(r" faults bits=(\d+) state=FAULT", r.log)]
+    logged = [_bits(b) for b in re.findall(r" faults bits=([A-Z_|]+) state=FAULT", r.log)]
     assert any(b & int(bits) == int(bits) for b in logged), (int(bits), r.log[-2000:])
     _fault_logged[int(bits)] = time.time()
     assert f"bad frame kind={kind} " in r.log, r.log[-2000:]
@@ -295,7 +300,7 @@ def test_cangen_flood(bench: VcanBench) -> None:
         r = react(bench, faulting[0].ts, log_from)
         bench.note(f"{text}; from the first of those: {r.text(bench)}")
         check_zero_within_one_period(bench, r)
-        bits = [int(b) for b in re.findall(r" faults bits=(\d+) ", r.log)]
+        bits = [_bits(b) for b in re.findall(r" faults bits=([A-Z_|]+) ", r.log)]
         assert any(b & int(NEEDED[faulting[0].can_id]) for b in bits), r.log[-2000:]
     else:
         bench.note(f"{text}: no fault expected from it")
@@ -379,7 +384,7 @@ def test_plant_killed_and_restarted(bench: VcanBench) -> None:
                f"{(status.ts - last.ts) / scale:.2f} s after")
     assert late <= 2.0, (z, last)
     assert all(not c.active and c.value == 0.0 for c in bench.corrections_since(z.ts))
-    assert re.search(r" faults bits=\d+ state=FAULT", log_since(bench, log_from))
+    assert re.search(r" faults bits=[A-Z_|]+ state=FAULT", log_since(bench, log_from))
     bench.check_alive(plant=False)
     restarted = bench.start_plant(scale)
     back = bench.wait_active()
