@@ -101,3 +101,11 @@ def test_total_torque_inside_motor_limits() -> None:
     assert min(out) >= -2.0 - 1e-12
     lo, hi = correction_bounds(CFG.torque_max_nm + 5.0, CFG)  # request already too high
     assert hi < 0 and lo <= hi
+
+
+def test_fault_names() -> None:
+    from gateway.safety import FaultBit, fault_names
+
+    assert fault_names(FaultBit.NONE) == "NONE"
+    assert fault_names(FaultBit.GPS | FaultBit.E2E) == "GPS|E2E"
+    assert fault_names(0xFFFF).split("|") == [b.name for b in FaultBit if b]
