@@ -63,3 +63,10 @@ def test_demo_table_columns_align() -> None:
         end = head.index(name) + len(name)
         # every value ends where its column's title ends (a value's '%' one further)
         assert all(r[end - 1] != " " for r in rows[1:]), name
+
+
+def test_version(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0
+    assert capsys.readouterr().out.startswith("quadgw ")
