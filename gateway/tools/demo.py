@@ -13,11 +13,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from gateway.common.codec import Codec
+from gateway.common.schema import ConfigError
 from gateway.config import load_config
 from gateway.tools import kpi
 from gateway.tools.runs import add_run_arguments, run_and_analyze
@@ -55,7 +57,13 @@ def _run(args: argparse.Namespace) -> int:
     params = load_params(args.plant_params)
     scenario = load_scenario(args.scenario)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError("--out", "", f"a folder that can be created ({exc.strerror})",
+                          str(out)) from exc
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise ConfigError("--out", "", "a writable folder", str(out))
     codec = Codec()
     passive_cfg = replace(cfg, controller=replace(cfg.controller, kind="passive"))
     runs = [run_and_analyze("passive", passive_cfg, scenario, params, args.seed, out,
@@ -66,7 +74,8 @@ def _run(args: argparse.Namespace) -> int:
 
         runs.append(bound_run(cfg, scenario, params, args.seed, out, runs[1], codec))
     plot = out / "demo.png"
-    plot_comparison([r.result for r in runs], plot, [r.label for r in runs])
+    plot_comparison([r.result for r in runs], plot, [r.label for r in runs],
+                    title=f"scenario {scenario.name}")
     k = {r.label: r.result.kpis for r in runs}
     report: dict[str, Any] = {
         "scenario": scenario.name,
@@ -97,12 +106,14 @@ def _clean(obj: Any) -> Any:
 
 def _table(rep: dict[str, Any]) -> str:
     cols = [c for c in ("passive", "nmpc", "bound") if rep.get(c) is not None]
+    names = {key: f"{key} [{kpi.KPI_UNITS[key]}]" for key in kpi.KPI_KEYS}
+    w = max(len(n) for n in names.values()) + 1
     lines = [f"scenario {rep['scenario']}: KPIs in the event window (paper eqs 45-48)",
-             f"{'KPI':<22}" + "".join(f"{c:>11}" for c in cols)
+             f"{'KPI':<{w}}" + "".join(f"{c:>11}" for c in cols)
              + f"{'NMPC red.':>11}" + (f"{'bound red.':>11}{'of bound':>10}"
                                        if "bound" in cols else "")]
     for key in kpi.KPI_KEYS:
-        row = f"{key + ' [' + kpi.KPI_UNITS[key] + ']':<22}"
+        row = f"{names[key]:<{w}}"
         row += "".join(f"{rep[c][key]:>11.4f}" for c in cols)
         row += f"{rep['reduction_pct']['nmpc'][key]:>10.1f}%"
         if "bound" in cols:
