@@ -99,6 +99,18 @@ class ControllerConfig:
 
 
 @dataclass(frozen=True)
+class RealtimeConfig:
+    """Real-time settings of the loop thread (gateway/realtime.py): scheduling policy and
+    priority (the receive thread one priority below), CPU pinning, memory locking."""
+
+    policy: str = field(default="other", metadata={"choices": ("fifo", "rr", "other")})
+    priority: int = field(default=40, metadata=rng(2, 99))
+    cpus: tuple[int, ...] = field(default=(), metadata=rng(0, 1023, nonempty=False))
+    lock_memory: bool = False
+    switch_interval_ms: float = field(default=5.0, metadata=rng(0.1, 100.0))
+
+
+@dataclass(frozen=True)
 class GatewayConfig:
     """The whole configuration file."""
 
@@ -109,6 +121,7 @@ class GatewayConfig:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
 
 
 def load_config(path: str | Path | None = None) -> GatewayConfig:

@@ -13,7 +13,10 @@ a frame is stored as received when its kernel timestamp says, so one read late b
 backlog is as stale as it is (the phase alignment follows the time it was read).
 SIGTERM / SIGINT: a final zero
 correction frame, traces flushed, bus closed, exit 0. Under systemd it notifies READY and
-pings the watchdog every half interval.
+pings the watchdog every half interval. The `realtime` settings (gateway/realtime.py:
+scheduling policy and priority, CPU pinning, memory locking) are applied before the loop:
+the receive thread one priority below the loop thread; what the kernel refuses is logged
+in one warning line and the daemon runs on with what it was granted.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from typing import Any
 
 import can
 
+from gateway import realtime
 from gateway.common import log as glog
 from gateway.common.clock import GcWatch, RateKeeper, RateStats, ScaledClock, freeze_heap
 from gateway.common.codec import Codec, RxChecker
@@ -153,7 +157,11 @@ class Daemon:
         listener = RxListener(store, self.clock.now,
                               tap=self.recorder.record if self.recorder is not None else None,
                               waited=lambda msg: queue_wait(msg, scale))
+        rt = realtime.apply(self.cfg.realtime)  # the receive thread inherits these ...
         notifier = can.Notifier(self.bus, [listener], timeout=0.05)
+        rt.raise_to_loop(self.cfg.realtime)  # ... and the loop is one priority above it
+        if rt.refused:
+            _LOG.warning(glog.kv("realtime settings not granted", refused=rt.refusal()))
         notify = Notifier()
         rate = RateKeeper(self.clock, self.core.period, self.cfg.loop.max_lag_periods)
         watchdog_every = notify.watchdog_s / 2 if notify.watchdog_s else None
@@ -165,7 +173,7 @@ class Daemon:
                           channel=self.cfg.bus.channel, time_scale=self.clock.scale,
                           controller=self.cfg.controller.kind, frozen_objects=frozen,
                           rx_buffer_bytes=self.rx_buffer,
-                          rx_drop_count=self.drops.available))
+                          rx_drop_count=self.drops.available, **rt.fields()))
         try:
             with gc_watch:
                 while not self.stop_event.is_set():
@@ -196,6 +204,7 @@ class Daemon:
                 self.recorder.stop()
             self.bus.shutdown()
             notify.close()
+            rt.restore()
             s, c = rate.stats, self.core.counters
             _LOG.info(glog.kv("stopped", cycles=s.cycles, overruns=s.overruns,
                               skipped=s.skipped, max_lateness_ms=s.max_lateness * 1e3,

@@ -70,3 +70,10 @@ logging:
   rate_limit_s: 5.0       # a repeated log line is printed at most once per this interval
   trace: null             # record every frame to this file (.log, .asc, .blf, .mf4 by extension)
   trace_max_bytes: 0      # rotate the trace at this size (0 = never)
+
+realtime:                 # the loop thread's real-time settings (README: "The prototyping box")
+  policy: other           # fifo, rr or other (other: normal scheduling, the settings below unused)
+  priority: 40            # fifo/rr priority of the loop (2-99); the receive thread runs one below
+  cpus: []                # pin the loop and receive threads to these cores ([]: anywhere)
+  lock_memory: false      # mlockall of current and future pages (no page faults in the loop)
+  switch_interval_ms: 5.0 # interpreter switch interval: longest wait of the loop for the GIL

@@ -17,6 +17,15 @@ def test_default_is_valid() -> None:
     cfg = load_config()
     assert cfg.bus.interface == "virtual"
     assert load_config(DEFAULT_CONFIG) == cfg
+    assert (cfg.realtime.policy, cfg.realtime.lock_memory, cfg.realtime.cpus) == ("other", False,
+                                                                                 ())
+
+
+def test_realtime_section_loads(tmp_path: Path) -> None:
+    path = tmp_path / "rt.yaml"
+    path.write_text("realtime: {policy: fifo, priority: 45, cpus: [1], lock_memory: true}\n")
+    rt = load_config(path).realtime
+    assert (rt.policy, rt.priority, rt.cpus, rt.lock_memory) == ("fifo", 45, (1,), True)
 
 
 @pytest.mark.parametrize(("text", "key", "expected"), [
@@ -28,6 +37,13 @@ def test_default_is_valid() -> None:
     ("route:\n  min_satellites: 2.5\n", "route.min_satellites", "an integer"),
     ("safety:\n  speed_min_kmh: 70\n", "safety.speed_min_kmh", "below safety.speed_max_kmh"),
     ("- just\n- a list\n", "", "a mapping"),
+    ("realtime:\n  policy: batch\n", "realtime.policy", "one of 'fifo', 'rr', 'other'"),
+    ("realtime:\n  priority: 1\n", "realtime.priority", "a value >= 2"),
+    ("realtime:\n  priority: 100\n", "realtime.priority", "a value <= 99"),
+    ("realtime:\n  cpus: 1\n", "realtime.cpus", "a list"),
+    ("realtime:\n  cpus: [0, -1]\n", "realtime.cpus[1]", "a value >= 0"),
+    ("realtime:\n  lock_memory: yes please\n", "realtime.lock_memory", "true or false"),
+    ("realtime:\n  switch_interval_ms: 0\n", "realtime.switch_interval_ms", "a value >= 0.1"),
 ])
 def test_errors_name_file_key_and_expectation(tmp_path: Path, text: str, key: str,
                                               expected: str) -> None:
