@@ -6,22 +6,31 @@
   NMPC), each timed in the same run, and their ratio.
 - latency: the daemon in real time on the virtual bus against the real-time plant in a
   thread: time from the last input frame a cycle used to its torque frame on the bus,
-  and the loop's deadline lateness.
+  and the loop's deadline lateness; beside it on the same bus, in the same run, a bare
+  python-can echo (a listener answering each wheel-speed frame with one frame), the floor
+  Python and the bus set (`ratio_p99`: gateway p99 over echo p99). `--hog N` runs N
+  CPU-bound processes throughout and measures the daemon with its real-time settings on
+  (`latency`) and off (`latency_no_rt`).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import logging
+import os
+import subprocess
 import sys
 import threading
 import time
 from dataclasses import replace
 from typing import Any
 
+import can
 import numpy as np
 
-from gateway.config import GatewayConfig, load_config
+from gateway import realtime
+from gateway.config import GatewayConfig, RealtimeConfig, load_config
 
 INPUTS = ("WheelSpeeds", "SuspensionTravel", "VCU_TorqueRequest", "INV_Feedback")
 
@@ -29,8 +38,10 @@ INPUTS = ("WheelSpeeds", "SuspensionTravel", "VCU_TorqueRequest", "INV_Feedback"
 def _stats(ms: list[float]) -> dict[str, float]:
     a = np.asarray(ms, dtype=float)
     if a.size == 0:
-        return {"median_ms": float("nan"), "p99_ms": float("nan"), "max_ms": float("nan")}
-    return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)),
+        nan = float("nan")
+        return {"median_ms": nan, "p50_ms": nan, "p99_ms": nan, "max_ms": nan}
+    p50 = float(np.median(a))
+    return {"median_ms": p50, "p50_ms": p50, "p99_ms": float(np.percentile(a, 99)),
             "max_ms": float(a.max())}
 
 
@@ -111,11 +122,35 @@ def bench_sim(cfg: GatewayConfig, scenario: str = "zebra-bump") -> dict[str, Any
     return out
 
 
-def bench_latency(cfg: GatewayConfig, duration: float = 10.0,
-                  scenario: str = "zebra-bump") -> dict[str, Any]:
-    """The daemon against the real-time plant (thread) on one virtual bus, time scale 1."""
-    import can
+ECHO_ID = 0x7F0  # the echo's answer: an id outside the DBC (the gateway counts it as foreign)
+# The real-time settings a `--hog` run measures as "on" when the config asks for none: the
+# README's settings for the box (loop at FIFO 40, receive thread at 39, memory locked).
+RT_ON = RealtimeConfig(policy="fifo", priority=40, lock_memory=True, switch_interval_ms=1.0)
+PLANT_PRIORITY = 1  # the plant thread, in every run: FIFO 1, above the hogs, below the daemon
 
+
+class _Echo(can.Listener):
+    """The bare python-can echo: answers each wheel-speed frame with one frame and keeps
+    the time from the frame's send stamp to its answer sent (ms)."""
+
+    def __init__(self, bus: can.BusABC, frame_id: int, rt: RealtimeConfig) -> None:
+        self.bus, self.frame_id, self.rt = bus, frame_id, rt
+        self.reply = can.Message(arbitration_id=ECHO_ID, data=bytes(8), is_extended_id=False)
+        self.ms: list[float] = []
+        self.tid = 0
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if not self.tid:  # its receive thread at the gateway's receive thread's settings
+            self.tid = threading.get_native_id()
+            if self.rt.policy != "other":
+                realtime.set_thread(self.rt.policy, self.rt.priority - 1)
+        if msg.arbitration_id == self.frame_id:
+            self.bus.send(self.reply)
+            self.ms.append(1e3 * (time.time() - msg.timestamp))
+
+
+def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str, Any]:
+    """One daemon run against the real-time plant (thread), the echo beside it."""
     from gateway.assemble import build_core
     from gateway.common.clock import RateStats, ScaledClock
     from gateway.common.codec import Codec, RxChecker
@@ -134,17 +169,27 @@ def bench_latency(cfg: GatewayConfig, duration: float = 10.0,
     core = build_core(cfg, codec, store, sc.route)
     stop = threading.Event()
     plant_bus = can.Bus(interface="virtual", channel=channel)
-    plant = threading.Thread(target=run_realtime, args=(params, sc, plant_bus),
-                             kwargs={"stop": stop, "loop": True}, daemon=True)
+
+    def run_plant() -> None:  # the other nodes: their own hardware in the car, so their
+        realtime.set_thread("fifo", PLANT_PRIORITY)  # timing is not this box's load
+        run_realtime(params, sc, plant_bus, stop=stop, loop=True)
+
+    plant = threading.Thread(target=run_plant, daemon=True)
+    echo_bus = can.Bus(interface="virtual", channel=channel)
+    echo = _Echo(echo_bus, codec.table.by_name["WheelSpeeds"].frame_id, cfg.realtime)
+    echo_notifier = can.Notifier(echo_bus, [echo], timeout=0.05)
     latency: list[float] = []
     lateness: list[float] = []
     last: list[CycleTiming] = []
+    granted: dict[str, Any] = {}
 
     def observe(t: CycleTiming) -> None:
         rx = [s.rx_time for n in INPUTS if (s := store.get(n)) is not None]
         if len(rx) == len(INPUTS) and t.done > 1.0:
             latency.append(1e3 * (t.done - max(rx)))
             lateness.append(1e3 * max(t.woke - t.deadline, 0.0))
+            if not granted:
+                granted.update(_granted(channel, echo.tid))
         last[:] = [t]
 
     daemon = Daemon(cfg, core, can.Bus(interface="virtual", channel=channel), ScaledClock(1.0),
@@ -154,14 +199,80 @@ def bench_latency(cfg: GatewayConfig, duration: float = 10.0,
         daemon.run(duration)
     finally:
         stop.set()
+        echo_notifier.stop()
         plant.join(timeout=5)
         plant_bus.shutdown()
+        echo_bus.shutdown()
     stats = last[0].stats if last else RateStats()
-    return {"latency": _stats(latency), "lateness": _stats(lateness),
+    return {"latency": _stats(latency), "echo": _stats(echo.ms[len(echo.ms) // 10:]),
+            "lateness": _stats(lateness), "realtime": granted,
             "cycles": stats.cycles, "overruns": stats.overruns, "skipped": stats.skipped,
             "solver_failures": core.counters.solver_failures,
-            "active_cycles": core.counters.active_cycles, "duration_s": duration,
-            "target_p99_latency_ms": 2.0}
+            "active_cycles": core.counters.active_cycles}
+
+
+class _NotEcho(logging.Filter):
+    """Drops the gateway's bad-frame lines about the echo's (foreign) answers."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return f"id=0x{ECHO_ID:X}" not in record.getMessage()
+
+
+def _granted(channel: str, echo_tid: int) -> dict[str, Any]:
+    """What the kernel gives the loop thread (the calling one) and the receive thread."""
+    out = realtime.current()
+    for t in threading.enumerate():
+        if channel in t.name and t.native_id not in (None, echo_tid):
+            rx = realtime.current(t.native_id)
+            out["listener_policy"], out["listener_priority"] = rx["policy"], rx["priority"]
+    return out
+
+
+class _Hogs:
+    """`n` CPU-bound processes at normal priority while the context is open."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.procs: list[subprocess.Popen[bytes]] = []
+
+    def __enter__(self) -> _Hogs:
+        for _ in range(self.n):
+            self.procs.append(subprocess.Popen(
+                [sys.executable, "-c", "while True: pass"], stdin=subprocess.DEVNULL,
+                preexec_fn=lambda: os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))))
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for p in self.procs:
+            p.kill()
+            p.wait()
+
+
+def bench_latency(cfg: GatewayConfig, duration: float = 10.0, scenario: str = "zebra-bump",
+                  hog: int = 0) -> dict[str, Any]:
+    """The daemon against the real-time plant (thread) on one virtual bus, time scale 1,
+    with the bare echo beside it; with `hog`, that many CPU-bound processes run, and the
+    daemon is measured with real-time settings on and then off, in the same run."""
+    quiet = _NotEcho()
+    codec_log = logging.getLogger("quadgw.codec")
+    codec_log.addFilter(quiet)  # the echo's answers are foreign frames to the gateway
+    try:
+        if not hog:
+            out = _latency_run(cfg, duration, scenario)
+        else:
+            on = cfg.realtime if cfg.realtime.policy != "other" else RT_ON
+            with _Hogs(hog):
+                out = _latency_run(replace(cfg, realtime=on), duration, scenario)
+                off = _latency_run(replace(cfg, realtime=RealtimeConfig()), duration, scenario)
+            out.update({"latency_no_rt": off["latency"], "echo_no_rt": off["echo"],
+                        "lateness_no_rt": off["lateness"], "realtime_no_rt": off["realtime"],
+                        "hog": hog})
+    finally:
+        codec_log.removeFilter(quiet)
+    echo_p99 = out["echo"]["p99_ms"]
+    out["ratio_p99"] = out["latency"]["p99_ms"] / echo_p99 if echo_p99 > 0 else float("nan")
+    out.update({"duration_s": duration, "target_p99_latency_ms": 2.0, "target_ratio_p99": 3.0})
+    return out
 
 
 def add_subparser(sub: Any) -> None:
@@ -171,12 +282,17 @@ def add_subparser(sub: Any) -> None:
         description="Measure on this host: `solver` (RTI step vs full ipopt on the states "
                     "of a closed-loop zebra-bump run), `sim` (real-time factor of the "
                     "lockstep run and of the plant alone), `latency` (last input frame "
-                    "to torque frame, and loop lateness, in real time on the virtual bus).")
+                    "to torque frame, and loop lateness, in real time on the virtual bus, "
+                    "beside a bare python-can echo; --hog N: beside N CPU-bound processes, "
+                    "real-time settings on and off).")
     p.add_argument("what", choices=("solver", "sim", "latency"))
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--config", metavar="FILE", help="gateway configuration")
     p.add_argument("--duration", type=float, default=10.0,
                    help="latency: seconds of real-time operation (default 10)")
+    p.add_argument("--hog", type=int, default=0, metavar="N",
+                   help="latency: run N CPU-bound processes and measure with the real-time "
+                        "settings on and off")
     p.add_argument("--max-cases", type=int, default=400,
                    help="solver: closed-loop cases to time (default 400)")
     p.set_defaults(func=_run)
@@ -192,7 +308,11 @@ def _run(args: argparse.Namespace) -> int:
     elif args.what == "sim":
         out = bench_sim(cfg)
     else:
-        out = bench_latency(cfg, duration=args.duration)
+        if args.hog < 0 or args.duration <= 1.0:
+            print("quadgw bench: --hog needs N >= 0 and --duration more than 1 s",
+                  file=sys.stderr)
+            return 2
+        out = bench_latency(cfg, duration=args.duration, hog=args.hog)
     if args.json:
         print(json.dumps(out, default=float))
     else:
