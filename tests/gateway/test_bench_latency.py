@@ -1,0 +1,62 @@
+"""`quadgw bench latency`: the JSON it prints, on very short runs."""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import replace
+from typing import Any
+
+import pytest
+
+from gateway import realtime
+from gateway.cli import main
+from gateway.config import load_config
+from gateway.tools.bench import bench_latency
+
+KEYS = ("p50_ms", "p99_ms", "max_ms", "median_ms")
+
+
+def _check_stats(d: dict[str, Any]) -> None:
+    assert set(KEYS) <= set(d)
+    assert 0.0 < d["p50_ms"] <= d["p99_ms"] <= d["max_ms"] < 1000.0
+    assert d["median_ms"] == d["p50_ms"]
+
+
+def _passive() -> Any:
+    cfg = load_config()
+    return replace(cfg, controller=replace(cfg.controller, kind="passive"))
+
+
+def test_latency_beside_the_echo() -> None:
+    out = bench_latency(_passive(), duration=1.8)
+    _check_stats(out["latency"])
+    _check_stats(out["echo"])
+    assert out["ratio_p99"] == pytest.approx(out["latency"]["p99_ms"] / out["echo"]["p99_ms"])
+    assert out["cycles"] > 100 and "latency_no_rt" not in out
+    assert out["realtime"]["policy"] == "other" and out["realtime"]["listener_policy"] == "other"
+
+
+def test_hog_measures_with_and_without_the_real_time_settings() -> None:
+    before = realtime.current()
+    out = bench_latency(_passive(), duration=1.6, hog=1)
+    for key in ("latency", "latency_no_rt", "echo", "echo_no_rt"):
+        _check_stats(out[key])
+    assert out["hog"] == 1 and math.isfinite(out["ratio_p99"])
+    assert out["realtime_no_rt"]["policy"] == "other"
+    rt = out["realtime"]
+    ok: list[bool] = []
+    probe = threading.Thread(target=lambda: ok.append(realtime.set_thread("fifo", 1)))
+    probe.start()
+    probe.join()
+    if ok[0]:  # permitted here: granted
+        assert (rt["policy"], rt["priority"], rt["listener_priority"]) == ("fifo", 40, 39)
+        assert rt["memory_locked"]
+    assert realtime.current() == before  # the calling thread is put back
+
+
+@pytest.mark.parametrize("argv", [["--hog", "-1"], ["--duration", "0.5"]])
+def test_bad_arguments_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "latency", "--json", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--hog" in err
