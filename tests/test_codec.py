@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import can
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gateway.common.codec import BadFrame, Codec, CodecError, Decoded, FrameError, RxChecker
 from gateway.common.e2e import COUNTER_MODULO, crc8
+
+_CODEC = Codec()
 
 
 def _midrange(codec: Codec, name: str) -> dict[str, float]:
@@ -152,3 +158,61 @@ def test_table_crc_matches_crccheck() -> None:
         fid = rnd.randrange(0x800)
         payload = bytes(rnd.randrange(256) for _ in range(rnd.randrange(1, 9)))
         assert crc8(fid, payload) == crc8_reference(fid, payload)
+
+
+# ---- the precompiled layouts, against cantools ------------------------------------------
+
+_FAST = sorted(_CODEC._fast)
+
+
+def test_every_little_endian_message_is_precompiled(codec: Codec) -> None:
+    for msg in codec.db.messages:
+        little = all(s.byte_order == "little_endian" for s in msg.signals)
+        assert (msg.name in codec._fast) is little, msg.name
+    assert {"WheelSpeeds", "SuspensionTravel", "VCU_TorqueRequest", "INV_Feedback",
+            "GW_TorqueCorrection", "GW_Status"} <= set(_FAST)
+
+
+@pytest.mark.parametrize("name", _FAST)
+@settings(max_examples=300, deadline=None)
+@given(payload=st.binary(min_size=8, max_size=8))
+def test_layout_decode_equals_cantools(name: str, payload: bytes) -> None:
+    codec = _CODEC
+    msg_def = codec.db.get_message_by_name(name)
+    data = payload[:msg_def.length]
+    ref = msg_def.decode(data, decode_choices=False, scaling=True)
+    got = codec._fast[name].decode(data)
+    assert got == {k: float(v) for k, v in ref.items()}
+    assert all(type(v) is float for v in got.values())
+
+
+@pytest.mark.parametrize("name", _FAST)
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_layout_encode_equals_cantools(name: str, data: st.DataObject) -> None:
+    msg_def = _CODEC.db.get_message_by_name(name)
+    values = {s.name: data.draw(st.floats(float(s.minimum), float(s.maximum)), s.name)
+              for s in msg_def.signals}
+    got = _CODEC._fast[name].encode(values)
+    assert got is not None and bytes(got) == msg_def.encode(values, strict=True)
+
+
+def test_layout_declines_what_it_does_not_take(codec: Codec) -> None:
+    layout = codec._fast["WheelSpeeds"]
+    vals = _midrange(codec, "WheelSpeeds")
+    assert layout.encode({**vals, "WheelSpeedFL": 161.0}) is None  # out of range
+    assert layout.encode({k: v for k, v in vals.items() if k != "WheelSpeedFL"}) is None
+    assert layout.encode({**vals, "Other": 0.0}) is None
+
+
+def test_layouts_only_where_every_value_in_range_packs(tmp_path: Path) -> None:
+    dbc = tmp_path / "kinds.dbc"
+    dbc.write_text(
+        'VERSION ""\nNS_ :\nBS_:\nBU_: A\n'
+        'BO_ 100 Wide: 2 A\n SG_ W : 0|8@1+ (1,0) [0|300] "" A\n'
+        'BO_ 101 Open: 2 A\n SG_ O : 0|8@1+ (1,0) [0|0] "" A\n'
+        'BO_ 102 Motorola: 2 A\n SG_ M : 7|8@0+ (1,0) [0|255] "" A\n'
+        'BO_ 103 Signed: 2 A\n SG_ S : 0|8@1- (0.5,0) [-64|63.5] "" A\n'
+        'BO_ 104 Float: 4 A\n SG_ F : 0|32@1- (1,0) [-1|1] "" A\n'
+        'SIG_VALTYPE_ 104 F : 1;\n')
+    assert sorted(Codec(dbc)._fast) == ["Signed"]

@@ -1,5 +1,9 @@
 """A thin layer over cantools: encode and decode by name, with the E2E and range checks.
 
+The frames whose signals are all little-endian integers (every frame but the GPS logger's)
+are packed and unpacked by `Layout`, precompiled from the DBC's layout at start-up: one
+integer, shifts and masks, cantools' own rounding; anything it does not take (a missing
+signal, a value out of range) goes through cantools, which raises as it always did.
 `Codec` is stateless apart from its transmit alive counters; `RxChecker` adds the
 receive-side counter supervision and the per-class bad-frame counts. Bad frames are
 classified (`FrameError`) and returned, never raised: the control loop only ever sees a
@@ -63,6 +67,68 @@ class BadFrame:
     timestamp: float
 
 
+_Sig = tuple[str, int, int, int, float, float]  # name, shift, mask, sign bit, scale, offset
+
+
+class Layout:
+    """Pack / unpack of one message of little-endian integer signals, from the DBC layout."""
+
+    def __init__(self, msg_def: cantools.database.can.Message) -> None:
+        self.length = msg_def.length
+        self.names = frozenset(s.name for s in msg_def.signals)
+        self.sigs: list[_Sig] = []
+        self.bounds: list[tuple[str, float, float, object]] = []
+        for sig in msg_def.signals:
+            conv = sig.conversion
+            mask = (1 << sig.length) - 1
+            sign = 1 << (sig.length - 1) if sig.is_signed else 0
+            self.sigs.append((sig.name, sig.start, mask, sign, conv.scale, conv.offset))
+            tol = abs(conv.scale) * 1e-6  # cantools' own range tolerance on encode
+            self.bounds.append((sig.name, cast(float, sig.minimum) - tol,
+                                cast(float, sig.maximum) + tol, conv.numeric_scaled_to_raw))
+
+    @staticmethod
+    def fits(msg_def: cantools.database.can.Message) -> bool:
+        """True when every signal is a little-endian integer whose whole range fits its
+        bits (so a value that passes the range check always packs)."""
+        for sig in msg_def.signals:
+            if (sig.byte_order != "little_endian" or sig.is_float
+                    or sig.minimum is None or sig.maximum is None):
+                return False
+            lo = -(1 << (sig.length - 1)) if sig.is_signed else 0
+            hi = (1 << (sig.length - 1)) - 1 if sig.is_signed else (1 << sig.length) - 1
+            conv = sig.conversion
+            raws = (conv.numeric_scaled_to_raw(sig.minimum),
+                    conv.numeric_scaled_to_raw(sig.maximum))
+            if not all(lo <= r <= hi for r in raws):
+                return False
+        return True
+
+    def decode(self, data: bytes) -> dict[str, float]:
+        """Physical values by signal name (raw * scale + offset, as cantools computes it)."""
+        word = int.from_bytes(data, "little")
+        out = {}
+        for name, shift, mask, sign, scale, offset in self.sigs:
+            raw = (word >> shift) & mask
+            if raw & sign:
+                raw -= mask + 1
+            out[name] = float(raw * scale + offset)
+        return out
+
+    def encode(self, values: Mapping[str, float]) -> bytearray | None:
+        """The payload, or None when `values` is not exactly the signals, all in range."""
+        if values.keys() != self.names:
+            return None
+        word = 0
+        for (name, shift, mask, *_), (_, lo, hi, to_raw) in zip(self.sigs, self.bounds,
+                                                                 strict=True):
+            v = values[name]
+            if not lo <= v <= hi:
+                return None
+            word |= (cast(int, to_raw(v)) & mask) << shift  # type: ignore[operator]
+        return bytearray(word.to_bytes(self.length, "little"))
+
+
 class Codec:
     """Encode and decode the prototype's frames by message name, from the one DBC."""
 
@@ -71,6 +137,10 @@ class Codec:
                        cantools.database.load_file(str(dbc_path or DBC_PATH), strict=True))
         self.table = MessageTable(self.db)
         self._defs = {m.name: m for m in self.db.messages}
+        self._fast = {m.name: Layout(m) for m in self.db.messages if Layout.fits(m)}
+        self._ranges = {m.name: [(s.name, -math.inf if s.minimum is None else s.minimum,
+                                  math.inf if s.maximum is None else s.maximum)
+                                 for s in m.signals] for m in self.db.messages}
         self._tx_counter: dict[str, int] = {}
 
     def encode(self, name: str, values: Mapping[str, float], timestamp: float = 0.0,
@@ -88,10 +158,13 @@ class Codec:
                 self._tx_counter[name] = counter
             data["AliveCounter"] = counter
             data["CRC"] = 0
-        try:
-            payload = bytearray(msg_def.encode(data, strict=True))
-        except (cantools.database.EncodeError, KeyError, ValueError) as exc:
-            raise CodecError(f"{name}: {exc}") from exc
+        fast = self._fast.get(name)
+        payload = fast.encode(data) if fast is not None else None
+        if payload is None:
+            try:
+                payload = bytearray(msg_def.encode(data, strict=True))
+            except (cantools.database.EncodeError, KeyError, ValueError) as exc:
+                raise CodecError(f"{name}: {exc}") from exc
         if spec.protected:
             payload[0] = crc8(spec.frame_id, payload)
         return can.Message(arbitration_id=spec.frame_id, data=payload, is_extended_id=False,
@@ -119,17 +192,18 @@ class Codec:
             if data[0] != expected:
                 detail = f"crc 0x{data[0]:02X}, expected 0x{expected:02X}"
                 return BadFrame(FrameError.BAD_CRC, fid, spec.name, detail, now), None
-        values = cast(dict[str, float], self._defs[spec.name].decode(
-            data, decode_choices=False, scaling=True))
-        for sig in self._defs[spec.name].signals:
-            v = float(values[sig.name])
-            lo = -math.inf if sig.minimum is None else sig.minimum
-            hi = math.inf if sig.maximum is None else sig.maximum
+        fast = self._fast.get(spec.name)
+        if fast is not None:
+            vals = fast.decode(data)
+        else:
+            vals = {k: float(v) for k, v in cast(dict[str, float], self._defs[spec.name].decode(
+                data, decode_choices=False, scaling=True)).items()}
+        for sig_name, lo, hi in self._ranges[spec.name]:
+            v = vals[sig_name]
             if not lo - 1e-9 <= v <= hi + 1e-9:
-                detail = f"{sig.name}={v:g} outside [{lo:g}, {hi:g}]"
+                detail = f"{sig_name}={v:g} outside [{lo:g}, {hi:g}]"
                 return BadFrame(FrameError.OUT_OF_RANGE, fid, spec.name, detail, now), None
-        counter = int(values["AliveCounter"]) if spec.protected else None
-        vals = {k: float(v) for k, v in values.items()}
+        counter = int(vals["AliveCounter"]) if spec.protected else None
         return Decoded(spec.name, vals, now), counter
 
 
