@@ -241,9 +241,10 @@ class GatewayCore:
             c.fault_cycles += 1
         elif state is GwState.ACTIVE:
             c.active_cycles += 1
-        for bit in FaultBit:
-            if bit and faults & bit and bit.name:
-                c.faults_seen[bit.name] = c.faults_seen.get(bit.name, 0) + 1
+        if faults:  # a clean cycle (the usual one) has no bit to count
+            for bit in FaultBit:
+                if bit and faults & bit and bit.name:
+                    c.faults_seen[bit.name] = c.faults_seen.get(bit.name, 0) + 1
         if faults != self.last.faults and faults & ~FaultBit.LOCALISATION:
             self._rlog.warning("faults:" + str(int(faults)), "faults", bits=str(faults),
                                state=state.name)
