@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import subprocess
 import sys
 import threading
@@ -228,6 +227,10 @@ def _granted(channel: str, echo_tid: int) -> dict[str, Any]:
     return out
 
 
+# A CPU-bound process at normal scheduling, whatever the bench itself runs at.
+_HOG = "import os\nos.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))\nwhile True: pass"
+
+
 class _Hogs:
     """`n` CPU-bound processes at normal priority while the context is open."""
 
@@ -237,9 +240,8 @@ class _Hogs:
 
     def __enter__(self) -> _Hogs:
         for _ in range(self.n):
-            self.procs.append(subprocess.Popen(
-                [sys.executable, "-c", "while True: pass"], stdin=subprocess.DEVNULL,
-                preexec_fn=lambda: os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))))
+            self.procs.append(subprocess.Popen([sys.executable, "-c", _HOG],
+                                               stdin=subprocess.DEVNULL))
         return self
 
     def __exit__(self, *exc: object) -> None:

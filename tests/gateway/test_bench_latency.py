@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import os
 import threading
+import time
 from dataclasses import replace
 from typing import Any
 
@@ -60,3 +62,24 @@ def test_bad_arguments_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str
     assert main(["bench", "latency", "--json", *argv]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--hog" in err
+
+
+def test_hogs_run_at_normal_priority_and_end_with_the_run() -> None:
+    from gateway.tools.bench import _Hogs
+
+    with _Hogs(2) as hogs:
+        time.sleep(0.3)
+        assert all(p.poll() is None for p in hogs.procs) and len(hogs.procs) == 2
+        for p in hogs.procs:
+            assert realtime.current(p.pid)["policy"] == "other"
+        busy = [_cpu_s(p.pid) for p in hogs.procs]
+        time.sleep(0.3)
+        assert all(_cpu_s(p.pid) > b for p, b in zip(hogs.procs, busy, strict=True))
+    assert all(p.poll() is not None for p in hogs.procs)
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process `pid` (/proc/PID/stat)."""
+    with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
