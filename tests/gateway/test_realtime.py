@@ -93,8 +93,8 @@ def test_settings_applied_in_the_loop_and_receive_threads(
     cfg = replace(cfg, realtime=RealtimeConfig(policy="fifo", priority=23, cpus=(core_id,),
                                                lock_memory=True, switch_interval_ms=1.0))
     with caplog.at_level("INFO", logger="quadgw.daemon"):
-        loop_seen, tap, cycles = _run(cfg)
-    assert cycles > 20 and loop_seen
+        loop_seen, tap, cycles = _run(cfg, 1.0)  # locking a large test process takes a while
+    assert cycles > 5 and len(loop_seen) == cycles
     assert {(s["policy"], s["priority"]) for s in loop_seen} == {("fifo", 23)}
     assert all(s["cpus"] == [core_id] and s["memory_locked"] for s in loop_seen)
     assert tap.seen is not None
