@@ -8,7 +8,9 @@
   thread: time from the last input frame a cycle used to its torque frame on the bus,
   and the loop's deadline lateness; beside it on the same bus, in the same run, a bare
   python-can echo (a listener answering each wheel-speed frame with one frame), the floor
-  Python and the bus set (`ratio_p99`: gateway p99 over echo p99). `--hog N` runs N
+  Python and the bus set (`ratio_p99`: gateway p99 over echo p99). A cycle with no
+  wheel-speed frame sent in the period before it (the plant resets between laps) has no
+  new input to answer: it is counted in `stale_cycles`, not in `latency`. `--hog N` runs N
   CPU-bound processes throughout and measures the daemon with its real-time settings on
   (`latency`) and off (`latency_no_rt`).
 """
@@ -136,6 +138,7 @@ class _Echo(can.Listener):
         self.bus, self.frame_id, self.rt = bus, frame_id, rt
         self.reply = can.Message(arbitration_id=ECHO_ID, data=bytes(8), is_extended_id=False)
         self.ms: list[float] = []
+        self.sent: list[float] = []  # send stamps of the wheel-speed frames (wall clock)
         self.tid = 0
 
     def on_message_received(self, msg: can.Message) -> None:
@@ -146,6 +149,7 @@ class _Echo(can.Listener):
         if msg.arbitration_id == self.frame_id:
             self.bus.send(self.reply)
             self.ms.append(1e3 * (time.time() - msg.timestamp))
+            self.sent.append(msg.timestamp)
 
 
 def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str, Any]:
@@ -177,15 +181,16 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str
     echo_bus = can.Bus(interface="virtual", channel=channel)
     echo = _Echo(echo_bus, codec.table.by_name["WheelSpeeds"].frame_id, cfg.realtime)
     echo_notifier = can.Notifier(echo_bus, [echo], timeout=0.05)
-    latency: list[float] = []
     lateness: list[float] = []
     last: list[CycleTiming] = []
     granted: dict[str, Any] = {}
 
+    cycles: list[tuple[float, float]] = []  # (deadline on the wall clock, latency ms)
+
     def observe(t: CycleTiming) -> None:
         rx = [s.rx_time for n in INPUTS if (s := store.get(n)) is not None]
         if len(rx) == len(INPUTS) and t.done > 1.0:
-            latency.append(1e3 * (t.done - max(rx)))
+            cycles.append((time.time() - (t.done - t.deadline), 1e3 * (t.done - max(rx))))
             lateness.append(1e3 * max(t.woke - t.deadline, 0.0))
             if not granted:
                 granted.update(_granted(channel, echo.tid))
@@ -203,7 +208,9 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str
         plant_bus.shutdown()
         echo_bus.shutdown()
     stats = last[0].stats if last else RateStats()
+    latency = _answered(cycles, echo.sent, core.period)
     return {"latency": _stats(latency), "echo": _stats(echo.ms[len(echo.ms) // 10:]),
+            "stale_cycles": len(cycles) - len(latency),
             "lateness": _stats(lateness), "realtime": granted,
             "cycles": stats.cycles, "overruns": stats.overruns, "skipped": stats.skipped,
             "solver_failures": core.counters.solver_failures,
@@ -215,6 +222,20 @@ class _NotEcho(logging.Filter):
 
     def filter(self, record: logging.LogRecord) -> bool:
         return f"id=0x{ECHO_ID:X}" not in record.getMessage()
+
+
+def _answered(cycles: list[tuple[float, float]], sent: list[float],
+              period: float) -> list[float]:
+    """The latencies (ms) of the cycles `(deadline, latency)` that had a wheel-speed frame
+    sent in the period before their deadline: a cycle without one (the plant resetting
+    between laps) had no new input to answer, and is left out."""
+    stamps = np.sort(np.asarray(sent, dtype=float))
+    out = []
+    for deadline, ms in cycles:
+        i = int(np.searchsorted(stamps, deadline, side="right"))
+        if i and stamps[i - 1] > deadline - period:
+            out.append(ms)
+    return out
 
 
 def _granted(channel: str, echo_tid: int) -> dict[str, Any]:
@@ -268,6 +289,7 @@ def bench_latency(cfg: GatewayConfig, duration: float = 10.0, scenario: str = "z
                 off = _latency_run(replace(cfg, realtime=RealtimeConfig()), duration, scenario)
             out.update({"latency_no_rt": off["latency"], "echo_no_rt": off["echo"],
                         "lateness_no_rt": off["lateness"], "realtime_no_rt": off["realtime"],
+                        "stale_cycles_no_rt": off["stale_cycles"],
                         "hog": hog})
     finally:
         codec_log.removeFilter(quiet)

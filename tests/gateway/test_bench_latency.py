@@ -14,7 +14,7 @@ import pytest
 from gateway import realtime
 from gateway.cli import main
 from gateway.config import load_config
-from gateway.tools.bench import bench_latency
+from gateway.tools.bench import _answered, bench_latency
 
 KEYS = ("p50_ms", "p99_ms", "max_ms", "median_ms")
 
@@ -36,6 +36,7 @@ def test_latency_beside_the_echo() -> None:
     _check_stats(out["echo"])
     assert out["ratio_p99"] == pytest.approx(out["latency"]["p99_ms"] / out["echo"]["p99_ms"])
     assert out["cycles"] > 100 and "latency_no_rt" not in out
+    assert 0 <= out["stale_cycles"] < out["cycles"] / 10  # the plant sent all along
     assert out["realtime"]["policy"] == "other" and out["realtime"]["listener_policy"] == "other"
 
 
@@ -45,6 +46,7 @@ def test_hog_measures_with_and_without_the_real_time_settings() -> None:
     for key in ("latency", "latency_no_rt", "echo", "echo_no_rt"):
         _check_stats(out[key])
     assert out["hog"] == 1 and math.isfinite(out["ratio_p99"])
+    assert 0 <= out["stale_cycles_no_rt"] < out["cycles"] / 10
     assert out["realtime_no_rt"]["policy"] == "other"
     rt = out["realtime"]
     ok: list[bool] = []
@@ -83,3 +85,10 @@ def _cpu_s(pid: int) -> float:
     with open(f"/proc/{pid}/stat", encoding="ascii") as f:
         fields = f.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def test_cycles_without_a_new_frame_are_left_out() -> None:
+    sent = [0.0005, 0.0105, 0.0205, 0.0905]  # a pause (the plant's lap reset) after 0.0205
+    cycles = [(0.001, 1.0), (0.011, 2.0), (0.021, 3.0), (0.031, 13.0), (0.041, 23.0),
+              (0.091, 4.0), (0.0, 9.0)]
+    assert _answered(cycles, sent, 0.01) == [1.0, 2.0, 3.0, 4.0]
