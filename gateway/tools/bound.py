@@ -2,44 +2,52 @@
 
 With a 100 ms pure delay and a 160 ms lag, part of the bump response cannot be cancelled
 by any controller. The bound is what a non-causal controller with perfect knowledge of
-plant and road reaches: the whole correction sequence (one value per gateway period) is
-optimised offline for the scenario, within the same limits as the safety layer
-(absolute, motor torque, per-frame rate and per-window change), and every candidate is
-checked on the plant itself, through the bus and the gateway's limiter, in lockstep.
+plant and road reaches: the whole correction sequence (one value per gateway cycle, from
+the first active cycle to the end of the KPI window) optimised offline for the scenario.
+Two bounds: `bound`, within the actuator's limits only (the absolute correction limit,
+the motor torque limits, the plant's delay and lag: the physical bound), and
+`bound_gateway`, within the gateway's whole safety layer (its per-frame rate and
+per-window change limits too), so that the cost of the safety limits is visible.
 
-Method: Gauss-Newton on the plant. The objective is eq 49 with w1 = w2 = 1 (RMS
-acceleration error, eq 45, plus VDV, eq 46) over the KPI window, measured by the same
-analysis as `quadgw analyze`. The response of the window's acceleration error (body
-acceleration minus the eq-37 reference, sampled at fixed distances so that a small speed
-change does not shift the bump) to the correction is linearised as a convolution with the
-plant's measured pulse response (two lockstep runs, differenced). Each iteration solves
-the constrained quadratic model of the objective for the update (CasADi conic, OSQP),
-runs the plant with it, and accepts it only if the measured objective falls (a trust
-region on the update, widened after a success and narrowed after a failure, keeps the
-linear model honest across the drivetrain lash). Started from a controller's applied
-corrections (the demo starts from the NMPC's), the bound is never worse than that
-controller on the objective; on the other KPIs it is what it is.
+Method (`bound_model`, `bound_opt`): single shooting on the plant's own compiled step with
+the exact reverse-mode gradient, L-BFGS-B, continuation on the backlash smoothing, several
+starts (the NMPC's corrections, zero, and for the gateway's bound the physical bound
+passed through the limiter), the speed at the window's entry held to the passive run's.
+The best sequence is replayed through the lockstep plant and scored by the same analysis
+as `quadgw analyze`: the reported KPIs are measured. The NMPC's own sequence is a
+candidate of both bounds and the gateway's sequence one of the physical bound, so a bound
+is never worse than the NMPC on its objective and `bound_gateway` never better than
+`bound`. Results are cached in the user cache folder, keyed by all they depend on.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, field
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
-import casadi as ca
 import numpy as np
 
-from gateway.config import GatewayConfig
+from gateway.config import GatewayConfig, SafetyConfig
 from gateway.core import ControlOutput, GatewayCore
 from gateway.estimator import Estimate
-from gateway.safety import correction_bounds
-from gateway.tools.analyze import analyze_trace, decode_frames
+from gateway.safety import GwState, correction_bounds
+from gateway.tools import bound_opt as opt
+from gateway.tools import kpi
+from gateway.tools.analyze import SIG_TORQUE_REQ, TraceResult, analyze_trace, decode_frames
+from gateway.tools.bound_model import FloatArray, Problem, Shooting
 from gateway.tools.lockstep import run_lockstep
 
-FloatArray = np.ndarray
-PROBE_LEAD_S = 0.5
+LEAD_S = 1.0  # the optimised interval starts at most this long before the KPI window
+ENTRY_TOL_KMH = 0.2  # measured entry speed held within this of the passive run's
+ENTRY_HALF = 3  # entry speed averaged over this many samples either side (model)
+TAIL = 40  # cycles after the last knot in the schedule (the limiter's ramp to zero)
+Progress = Callable[[str], None]
 
 
 @dataclass
@@ -81,199 +89,362 @@ class BoundController:
 
 
 @dataclass
-class BoundResult:
-    """The optimised schedule and how it was found."""
+class BoundOutcome:
+    """One bound: its measured KPIs, how it was found and the sequence (index k: t = k dt)."""
 
-    schedule: Schedule
-    rms_history: list[float] = field(default_factory=list)  # objective (eq 49) per iterate
+    kpis: dict[str, float]
+    entry_speed_kmh: float
+    objective: float  # measured: squared error over the window + regulariser + penalty
+    source: str  # the candidate kept: "optimised", "nmpc" or "bound_gateway"
+    starts: list[dict[str, Any]]
+    seconds: float
+    iterations: int
+    u: list[float]
+    dt: float = 0.01
+    passes_safety: bool = True  # the replay's applied corrections are the sequence's
 
     @property
-    def objective(self) -> float:
-        """The best measured objective, RMS acceleration error plus VDV."""
-        return min(self.rms_history)
+    def schedule(self) -> Schedule:
+        """The sequence as a schedule from t = 0."""
+        return Schedule(0.0, self.dt, np.asarray(self.u, dtype=float))
 
 
 @dataclass
-class _Eval:
-    rms: float  # the KPI (eq 45) over the KPI window, as `analyze` computes it
-    err: FloatArray  # acceleration error at the window's distance samples
-    t: FloatArray  # time of each distance sample in this run
-    request: FloatArray  # torque request on the knots
+class Bounds:
+    """Both bounds of a scenario, and the NMPC's and passive's figures they are read against."""
+
+    bound: BoundOutcome
+    bound_gateway: BoundOutcome
+    nmpc_objective: float
+    entry_speed_kmh: dict[str, float]
+    knots: int
+    first_knot_s: float
+    compile_s: float
+    key: str
+    cached: bool = False
+    runs: dict[str, Any] = field(default_factory=dict)  # label -> DemoRun (traces written)
+
+    def to_json(self) -> dict[str, Any]:
+        """The object cached and printed by `quadgw bound --json` (without the sequences)."""
+        def one(b: BoundOutcome) -> dict[str, Any]:
+            d = asdict(b)
+            d.pop("u")
+            return d
+        return {"bound": one(self.bound), "bound_gateway": one(self.bound_gateway),
+                "nmpc_objective": self.nmpc_objective, "entry_speed_kmh": self.entry_speed_kmh,
+                "knots": self.knots, "first_knot_s": self.first_knot_s,
+                "compile_s": self.compile_s, "key": self.key, "cached": self.cached}
 
 
-def _run(cfg: GatewayConfig, scenario: Any, params: Any, seed: int, sched: Schedule,
-         event: Any, vp: Any) -> Any:
-    ctrl = BoundController(sched)
-    run = run_lockstep(cfg, scenario, params, seed=seed, controller=ctrl, hook=ctrl.hook)
-    return analyze_trace(decode_frames(run.frames, "bound.log"), event=event, vp=vp)
+def physical_safety(cfg: SafetyConfig) -> SafetyConfig:
+    """The safety layer without its rate and window limits: the actuator's limits only."""
+    return replace(cfg, rate_up_nm_per_s=1e9, rate_down_nm_per_s=1e9,
+                   window_max_delta_nm=1e9, window_s=cfg.window_s)
 
 
-def _evaluate(res: Any, d_w: FloatArray, knots: FloatArray) -> _Eval:
-    """Error at fixed distances (so a small speed change does not shift the bump)."""
-    t = res.grid.t + res.grid.t0
-    err = res.signals.accel_body - res.accel_ref
-    d = np.maximum.accumulate(res.distance)
-    t_w = np.interp(d_w, d, t)
-    req = np.interp(knots, t, res.column("VCU_TorqueRequest.TorqueRequest"))
-    return _Eval(res.kpis["rms_acc_error"], np.interp(t_w, t, err), t_w, req)
+def cache_dir() -> Path:
+    """The bounds' cache folder (beside the compiled functions' cache)."""
+    from gateway.common.casadi_build import default_cache_dir
+
+    return default_cache_dir().parent / "bound"
 
 
-def optimise_bound(cfg: GatewayConfig, scenario: Any, params: Any, seed: int = 0,
-                   init: Schedule | None = None, iterations: int = 8, lead_s: float = 0.8,
-                   progress: Callable[[str], None] | None = None) -> Schedule:
-    """Optimise the correction sequence for `scenario`; return the best schedule."""
-    return optimise_bound_result(cfg, scenario, params, seed, init, iterations, lead_s,
-                                 progress=progress).schedule
+def cache_key(cfg: GatewayConfig, scenario: Any, params: Any, seed: int,
+              nmpc_corrections: Sequence[float] | None) -> str:
+    """Hash of everything a bound depends on: scenario, plant, configuration, code."""
+    h = hashlib.sha256()
+    for part in (repr(scenario.spec), repr(params), repr(cfg), str(seed)):
+        h.update(part.encode())
+    road = scenario.road
+    for arr in (road.station, road.left, road.right):
+        h.update(np.ascontiguousarray(arr).tobytes())
+    if nmpc_corrections is not None:
+        h.update(np.asarray(nmpc_corrections, dtype=float).tobytes())
+    here = Path(__file__).resolve().parent
+    for name in ("bound.py", "bound_model.py", "bound_opt.py"):
+        h.update((here / name).read_bytes())
+    from sim import vehicle
+
+    h.update(Path(vehicle.__file__).read_bytes())
+    return h.hexdigest()[:20]
 
 
-def _objective(kpis: dict[str, float]) -> float:
-    """Eq 49 with w1 = w2 = 1: RMS acceleration error plus VDV."""
-    return kpis["rms_acc_error"] + kpis["vdv"]
+def entry_speed_kmh(res: TraceResult) -> float:
+    """The speed at the KPI window's entry, from the front-left wheel as the analysis has it."""
+    s = kpi.window_slice(res.distance, res.window)
+    return float(res.speed[s.start]) * 3.6
 
 
-def optimise_bound_result(cfg: GatewayConfig, scenario: Any, params: Any, seed: int = 0,
-                          init: Schedule | None = None, iterations: int = 8,
-                          lead_s: float = 0.8, probe_nm: float = 5.0,
-                          progress: Callable[[str], None] | None = None) -> BoundResult:
-    """As `optimise_bound`, with the objective of every accepted iterate.
+def measured_objective(res: TraceResult, u: FloatArray, v_ref_kmh: float) -> float:
+    """The bound's objective on a replayed run: sum of squared errors in the window (from
+    the measured rms_acc_error, eq 45), the regulariser, the entry-speed penalty."""
+    s = kpi.window_slice(res.distance, res.window)
+    j = res.kpis["rms_acc_error"] ** 2 * (s.stop - s.start)
+    over = abs(entry_speed_kmh(res) - v_ref_kmh) / 3.6 - ENTRY_TOL_KMH / 3.6
+    pen = opt.SPEED_WEIGHT * over * over if over > 0.0 else 0.0
+    return j + opt.regulariser(u)[0] + pen
 
-    `init` (e.g. the corrections a controller actually applied) is the starting sequence
-    and is kept outside the optimised interval, so the bound is never worse than it. The
-    objective is eq 49 with w1 = w2 = 1 (RMS acceleration error plus VDV), measured by
-    the same analysis as `quadgw analyze`.
+
+@dataclass
+class _Setup:
+    prob: Problem
+    k0: int  # gateway cycle (t = k0 dt) of the first knot
+    lo: FloatArray
+    hi: FloatArray
+    request: float
+
+
+def build_problem(cfg: GatewayConfig, scenario: Any, params: Any, passive: Any,
+                  lead_s: float = LEAD_S) -> _Setup:
+    """The rollout's data from the passive run (a DemoRun): start state, window, limits.
+
+    The first knot is the first active cycle after the driver's last phase change (so the
+    request no longer depends on the motion), at most `lead_s` before the KPI window.
     """
-    from gateway.tools.runs import scenario_event, vehicle_constants
+    from sim.scenario import driver_start, driver_step
 
-    say = progress or (lambda _text: None)
-    event, vp = scenario_event(scenario, cfg), vehicle_constants(cfg)
-    dt = 0.01
-    n_all = round(scenario.duration_s / dt) + 1
-    full = np.zeros(n_all) if init is None else np.array(
-        [init.at(k * dt) for k in range(n_all)], dtype=float)
-
-    def run(u_full: FloatArray) -> Any:
-        return _run(cfg, scenario, params, seed, Schedule(0.0, dt, u_full), event, vp)
-
-    base_res = run(full)
-    t_all = base_res.grid.t + base_res.grid.t0
-    in_w = (base_res.distance >= base_res.window[0]) & (base_res.distance <= base_res.window[1])
-    w0, w1 = float(t_all[in_w][0]), float(t_all[in_w][-1])
-    d_w = base_res.distance[in_w]
-    i0, i1 = round((w0 - lead_s) / dt), round(w1 / dt) + 1
-    knots = np.arange(i0, i1) * dt
-    n = knots.size
-    # The actuator's pulse response, measured on the plant around the starting sequence,
-    # while coasting just before the event (earlier, the torque release is still crossing
-    # the drivetrain lash and the response is another one); kept up to the event.
-    i_probe = round((w0 - PROBE_LEAD_S) / dt)
-    lags = np.arange(n) * dt
-    t_probe = i_probe * dt
-    resp = []
-    for sign in (1.0, -1.0):  # central difference: the drivetrain lash is not symmetric
-        probed = full.copy()
-        probed[i_probe:i_probe + 5] += sign * probe_nm
-        pr = run(probed)
-        resp.append(np.interp(t_probe + lags, pr.grid.t + pr.grid.t0,
-                              pr.signals.accel_body - pr.accel_ref))
-    h = (resp[0] - resp[1]) / (2 * 5 * probe_nm)
-    h[lags > PROBE_LEAD_S - 0.05 + 1e-9] = 0.0
-    cur = _evaluate(base_res, d_w, knots)
-    j_cur = _objective(base_res.kpis)
-    say(f"bound: start J {j_cur:.4f} (RMS {base_res.kpis['rms_acc_error']:.4f}, VDV "
-        f"{base_res.kpis['vdv']:.4f}), {n} knots")
-    u = full[i0:i1].copy()
-    best = BoundResult(Schedule(0.0, dt, full.copy()), [j_cur])
-    lo, hi = _bounds(cfg, cur.request)
-    qp = _Qp(cfg, n, dt)
-    kp = base_res.kpis
-    radius = 3.0  # trust region of the update, N m per knot
-    for it in range(iterations):
-        lag = cur.t[:, None] - knots[None, :]
-        G = np.where(lag >= -1e-9, np.interp(lag, lags, h, right=0.0), 0.0)
-        # local quadratic model of RMS + VDV: d RMS = d RMS^2 / (2 RMS), d VDV likewise
-        a = math.sqrt(1.0 / (2.0 * kp["rms_acc_error"] * cur.err.size))
-        b = math.sqrt(dt / (4.0 * kp["vdv"] ** 3))
-        g_stack = np.vstack([a * G, b * 2.0 * cur.err[:, None] * G])
-        r_stack = np.concatenate([a * cur.err, b * cur.err ** 2])
-        accepted = False
-        for _ in range(4):
-            delta = qp.solve(g_stack, r_stack, u, np.maximum(lo, u - radius),
-                             np.minimum(hi, u + radius))
-            cand = np.clip(u + delta, lo, hi)
-            trial_full = full.copy()
-            trial_full[i0:i1] = cand
-            res = run(trial_full)
-            if _objective(res.kpis) < j_cur:
-                u, full, kp = cand, trial_full, res.kpis
-                cur, j_cur = _evaluate(res, d_w, knots), _objective(res.kpis)
-                accepted = True
-                radius *= 1.5
-                break
-            radius /= 3.0
-        if not accepted:
-            say(f"bound: iteration {it + 1}: no improvement, stopping")
+    res, run = passive.result, passive.run
+    truth = run.truth
+    dt = params.integration.step_s
+    delay = round(params.inverter.delay_s / dt)
+    s_win = kpi.window_slice(res.distance, res.window)
+    g_off = round(res.grid.t0 / dt)
+    g0, g1 = s_win.start + g_off, s_win.stop + g_off  # grid sample g is at t = g dt
+    active = [j + 1 for j, r in enumerate(run.records) if r.state is GwState.ACTIVE]
+    if not active:
+        raise ValueError("the gateway never becomes active in this scenario")
+    phases = scenario.driver
+    state = driver_start(phases, scenario.initial_speed_m_s)
+    last_phase = 0
+    for r in range(truth.time.size):
+        state, _, _ = driver_step(phases, state, float(truth.time[r]), float(truth.speed[r]),
+                                  float(truth.station[r]))
+        if state.phase == len(phases) - 1:
+            last_phase = r + 2
             break
-        best = BoundResult(Schedule(0.0, dt, full.copy()), [*best.rms_history, j_cur])
-        say(f"bound: iteration {it + 1}: J {j_cur:.4f} (RMS {kp['rms_acc_error']:.4f}, "
-            f"VDV {kp['vdv']:.4f}, trust radius {radius:.2g} N m)")
-        if best.rms_history[-2] - j_cur < 2e-3 * j_cur:
-            break
-    return best
-
-
-def _bounds(cfg: GatewayConfig, request: FloatArray) -> tuple[FloatArray, FloatArray]:
+    k0 = max(active[0], last_phase, g0 - round(lead_s / dt))
+    s0 = k0 + delay
+    n = g1 - 1 - s0
+    if n < 2 * ENTRY_HALF + 2 or g0 - ENTRY_HALF - 1 - s0 < 0:
+        raise ValueError("the KPI window begins too soon after the first active cycle")
+    steps = np.arange(n)
+    request = truth.torque_request[s0 - delay + steps]
+    req_grid = res.column(SIG_TORQUE_REQ)[steps + s0 + 1 - g_off]
+    vp = res.signals.vp
+    drive_ref = req_grid * vp.gear * vp.eff / vp.r_rear / vp.m_equiv
+    g = steps + s0 + 1
+    weight = ((g >= g0) & (g < g1)).astype(float)
+    entry = (np.abs(g - g0) <= ENTRY_HALF).astype(float)
+    entry /= entry.sum()
+    consts_lx = params.geometry
+    st_lo = float(truth.station[s0 - 1]) - consts_lx.cg_to_rear_m - 3.0
+    st_hi = float(truth.station[min(g1, truth.station.size - 1)]) + consts_lx.cg_to_front_m + 3.0
+    prob = Problem(np.array(truth.state[s0 - 1]), request, drive_ref, weight, entry,
+                   st_lo, st_hi)
     pairs = [correction_bounds(float(r), cfg.safety) for r in request]
-    return np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
+    lo = np.array([p[0] for p in pairs])
+    hi = np.array([p[1] for p in pairs])
+    return _Setup(prob, k0, lo, hi, float(request[-1]))
 
 
-class _Qp:
-    """min |r + G d|^2 + eps |u + d|^2 s.t. box, per-frame rate and per-window limits."""
+def _replay(label: str, cfg: GatewayConfig, scenario: Any, params: Any, seed: int,
+            schedule: Schedule, out: Path | None, codec: Any = None) -> tuple[Any, TraceResult]:
+    """One lockstep run of `schedule`: (DemoRun or LockstepResult, analysis)."""
+    from gateway.tools.runs import run_and_analyze, scenario_event, vehicle_constants
 
-    def __init__(self, cfg: GatewayConfig, n: int, dt: float) -> None:
-        s = cfg.safety
-        rate = min(s.rate_up_nm_per_s, s.rate_down_nm_per_s) * dt
-        w = max(1, round(s.window_s / dt) - 1)
-        rows: list[tuple[int, int, float]] = []
-        self.lim: list[float] = []
-        for i in range(n):
-            for j in range(i + 1, min(n, i + w + 1)):
-                rows.append((i, j, rate if j == i + 1 else s.window_max_delta_nm))
-        self.rows = rows
-        a = np.zeros((len(rows), n))
-        for r, (i, j, _) in enumerate(rows):
-            a[r, i], a[r, j] = -1.0, 1.0
-        self.a = a
-        self.lim_vec = np.array([lim for _, _, lim in rows])
-        self.n = n
-        self.solver = ca.conic("quadgw_bound_qp", "osqp",
-                               {"h": ca.Sparsity.dense(n, n), "a": ca.DM(a).sparsity()},
-                               {"error_on_fail": False, "osqp": {"verbose": False,
-                                "eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000,
-                                "polish": True}})
-
-    def solve(self, G: FloatArray, r: FloatArray, u: FloatArray, lo: FloatArray,
-              hi: FloatArray) -> FloatArray:
-        """The update d of the sequence `u` (Gauss-Newton step of the QP above)."""
-        eps = 1e-5
-        h = G.T @ G + eps * np.eye(self.n)
-        g = G.T @ r + eps * u
-        au = self.a @ u
-        sol = self.solver(h=h, g=g, a=self.a, lba=-self.lim_vec - au, uba=self.lim_vec - au,
-                          lbx=lo - u, ubx=hi - u)
-        return np.asarray(sol["x"]).ravel()
+    ctrl = BoundController(schedule)
+    if out is not None:
+        run = run_and_analyze(label, cfg, scenario, params, seed, out, controller=ctrl,
+                              codec=codec, hook=ctrl.hook)
+        return run, run.result
+    lock = run_lockstep(cfg, scenario, params, seed=seed, controller=ctrl, hook=ctrl.hook)
+    res = analyze_trace(decode_frames(lock.frames, f"{label}.log", codec),
+                        event=scenario_event(scenario, cfg), vp=vehicle_constants(cfg))
+    return lock, res
 
 
-def bound_run(cfg: GatewayConfig, scenario: Any, params: Any, seed: int, out: Any,
-              nmpc: Any, codec: Any = None) -> Any:
-    """The bound started from an NMPC run's corrections, replayed and analysed (a DemoRun)."""
-    from gateway.tools.runs import progress, run_and_analyze
+def _full(k0: int, u: FloatArray, n_all: int) -> FloatArray:
+    full = np.zeros(n_all)
+    m = min(u.size, n_all - k0)
+    full[k0:k0 + m] = u[:m]
+    return full
 
-    progress("bound: optimising the whole correction sequence on the plant")
-    start = Schedule(0.0, 0.01, np.array([0.0] + [r.correction for r in nmpc.run.records]))
-    sched = optimise_bound(cfg, scenario, params, seed, init=start, progress=progress)
-    ctrl = BoundController(sched)
-    return run_and_analyze("bound", cfg, scenario, params, seed, out, controller=ctrl,
-                           codec=codec, hook=ctrl.hook)
+
+def _outcome(res: TraceResult, full: FloatArray, v_ref: float, source: str,
+             starts: list[opt.StartResult], seconds: float) -> BoundOutcome:
+    return BoundOutcome(
+        kpis=dict(res.kpis), entry_speed_kmh=entry_speed_kmh(res),
+        objective=measured_objective(res, full, v_ref), source=source,
+        starts=[{"name": s.name, "objective": s.objective, "iterations": s.iterations,
+                 "evaluations": s.evaluations, "seconds": round(s.seconds, 2),
+                 "stages": s.history} for s in starts],
+        seconds=round(seconds, 2), iterations=sum(s.iterations for s in starts),
+        u=[float(x) for x in full])
+
+
+def compute_bounds(cfg: GatewayConfig, scenario: Any, plant_params: Any, seed: int = 0,
+                   nmpc_corrections: Sequence[float] | None = None, cache: bool = True,
+                   progress: Progress | None = None, out: Path | None = None,
+                   passive: Any = None, nmpc: Any = None) -> Bounds:
+    """Both bounds of `scenario` (`bound`, `bound_gateway`), replayed and measured.
+
+    `nmpc_corrections`: the NMPC's applied correction of every gateway cycle (index k at
+    t = (k + 1) dt, as `LockstepResult.records`); None runs the NMPC. `passive` / `nmpc`:
+    the demo's runs (DemoRun) when already made. `out`: write the bounds' traces there
+    (`bound.log`, `bound_gateway.log`; the runs are in `Bounds.runs`). `cache`: read and
+    write the result in the user cache folder (`cache_dir`); False recomputes.
+    """
+    say = progress or (lambda _text: None)
+    if nmpc is not None and nmpc_corrections is None:
+        nmpc_corrections = [r.correction for r in nmpc.run.records]
+    key = cache_key(cfg, scenario, plant_params, seed, nmpc_corrections)
+    path = cache_dir() / f"{scenario.name}_{key}.json"
+    if cache and path.exists():
+        bounds = _load(path, key)
+        if bounds is not None:
+            say(f"bound: cached ({path})")
+            if out is not None:
+                for label, b in (("bound", bounds.bound), ("bound_gateway", bounds.bound_gateway)):
+                    rcfg = cfg if label == "bound_gateway" else replace(
+                        cfg, safety=physical_safety(cfg.safety))
+                    bounds.runs[label] = _replay(label, rcfg, scenario, plant_params, seed,
+                                                 b.schedule, out)[0]
+            return bounds
+    bounds = _compute(cfg, scenario, plant_params, seed, nmpc_corrections, say, out,
+                      passive, nmpc, key)
+    if cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        data = bounds.to_json()
+        data["u"] = {"bound": bounds.bound.u, "bound_gateway": bounds.bound_gateway.u}
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(data))
+        tmp.replace(path)
+    return bounds
+
+
+def _load(path: Path, key: str) -> Bounds | None:
+    try:
+        data = json.loads(path.read_text())
+        outs = {}
+        for label in ("bound", "bound_gateway"):
+            d = dict(data[label])
+            d["u"] = data["u"][label]
+            outs[label] = BoundOutcome(**d)
+        return Bounds(outs["bound"], outs["bound_gateway"], data["nmpc_objective"],
+                      data["entry_speed_kmh"], data["knots"], data["first_knot_s"],
+                      data["compile_s"], key, cached=True)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _plain_run(label: str, cfg: GatewayConfig, scenario: Any, params: Any, seed: int) -> Any:
+    """A lockstep run analysed, no trace written (a DemoRun)."""
+    from gateway.tools.runs import DemoRun, scenario_event, vehicle_constants
+
+    lock = run_lockstep(cfg, scenario, params, seed=seed)
+    res = analyze_trace(decode_frames(lock.frames, f"{label}.log"),
+                        event=scenario_event(scenario, cfg), vp=vehicle_constants(cfg))
+    return DemoRun(label, lock, Path(f"{label}.log"), res)
+
+
+def _compute(cfg: GatewayConfig, scenario: Any, params: Any, seed: int,
+             nmpc_corr: Sequence[float] | None, say: Progress, out: Path | None,
+             passive: Any, nmpc: Any, key: str) -> Bounds:
+    from sim.road import EffectiveRoad
+
+    if passive is None:
+        say("bound: passive run")
+        passive = _plain_run("passive", replace(cfg, controller=replace(
+            cfg.controller, kind="passive")), scenario, params, seed)
+    if nmpc_corr is None:
+        say("bound: NMPC run")
+        nmpc = _plain_run("nmpc", cfg, scenario, params, seed)
+        nmpc_corr = [r.correction for r in nmpc.run.records]
+    dt = passive.run.core.period
+    n_all = len(passive.run.records) + 1
+    nmpc_full = np.concatenate(([0.0], np.asarray(nmpc_corr, dtype=float)))[:n_all]
+    if nmpc is None:
+        say("bound: replaying the NMPC's corrections")
+        nmpc_lock, nmpc_res = _replay("nmpc", cfg, scenario, params, seed,
+                                      Schedule(0.0, dt, nmpc_full), None)
+    else:
+        nmpc_lock, nmpc_res = nmpc, nmpc.result
+    v_ref = entry_speed_kmh(passive.result)
+    nmpc_obj = measured_objective(nmpc_res, nmpc_full, v_ref)
+    setup = build_problem(cfg, scenario, params, passive)
+    prob, k0, lo, hi = setup.prob, setup.k0, setup.lo, setup.hi
+    say(f"bound: {prob.n} knots from t = {k0 * dt:.2f} s; compiling the shooting "
+        f"gradient ({len(opt.SMOOTHING)} backlash smoothings)")
+    t0 = time.perf_counter()
+    road = EffectiveRoad(scenario.road, params.envelope)
+    vp = passive.result.signals.vp
+    shots = [Shooting(params, road, prob, vp, a) for a in opt.SMOOTHING]
+    compile_s = time.perf_counter() - t0
+    zero = np.zeros(prob.n)
+    v_model = [s(zero)[1] for s in shots]
+    u_nmpc = nmpc_full[k0:k0 + prob.n]
+
+    def stages(limits: opt.Limits | None) -> list[opt.Objective]:
+        return [opt.Objective(s, v, limits) for s, v in zip(shots, v_model, strict=True)]
+
+    def tell(text: str) -> None:
+        say(f"bound: {text}")
+
+    t1 = time.perf_counter()
+    phys = stages(None)
+    starts_p = [opt.optimise(phys, "nmpc", u_nmpc, lo, hi, say=tell),
+                opt.optimise(phys, "zero", zero, lo, hi, say=tell)]
+    best_p = min(starts_p, key=lambda s: s.objective)
+    full_p = _full(k0, np.round(best_p.u, 2), n_all)
+    pcfg = replace(cfg, safety=physical_safety(cfg.safety))
+    run_p, res_p = _replay("bound", pcfg, scenario, params, seed, Schedule(0.0, dt, full_p), out)
+    sec_p = time.perf_counter() - t1
+
+    t2 = time.perf_counter()
+    limits = opt.Limits.of(cfg.safety, dt)
+    gw = stages(limits)
+
+    def proj(u: FloatArray) -> FloatArray:
+        return opt.project(u, limits.lags, cfg.safety, setup.request, dt)
+
+    starts_g = [opt.optimise(gw[-1:], "bound", proj(best_p.u), lo, hi,
+                             iterations=opt.ITERATIONS[-1:], say=tell),
+                opt.optimise(gw, "nmpc", u_nmpc, lo, hi, say=tell)]
+    best_g = min(starts_g, key=lambda s: s.objective)
+    seq_g = proj(np.concatenate((best_g.u, np.zeros(TAIL))))
+    full_g = _full(k0, seq_g, n_all)
+    run_g, res_g = _replay("bound_gateway", cfg, scenario, params, seed,
+                           Schedule(0.0, dt, full_g), out)
+    sec_g = time.perf_counter() - t2
+    obj_g = measured_objective(res_g, full_g, v_ref)
+    nmpc_c = (nmpc_obj, "nmpc", nmpc_res, nmpc_full, nmpc_lock)
+    win_g = min([(obj_g, "optimised", res_g, full_g, run_g), nmpc_c], key=lambda c: c[0])
+    win_p = min([(measured_objective(res_p, full_p, v_ref), "optimised", res_p, full_p, run_p),
+                 (obj_g, "bound_gateway", res_g, full_g, run_g), nmpc_c], key=lambda c: c[0])
+    runs = {}
+    for label, win, rcfg in (("bound", win_p, pcfg), ("bound_gateway", win_g, cfg)):
+        run = win[4]
+        if out is not None and getattr(run, "label", None) != label:
+            run = _replay(label, rcfg, scenario, params, seed, Schedule(0.0, dt, win[3]), out)[0]
+        runs[label] = run
+    b = _outcome(win_p[2], win_p[3], v_ref, win_p[1], starts_p, sec_p)
+    bg = _outcome(win_g[2], win_g[3], v_ref, win_g[1], starts_g, sec_g)
+    bg.passes_safety = _passes(win_g[4], win_g[3])
+    entry = {"passive": v_ref, "nmpc": entry_speed_kmh(nmpc_res),
+             "bound": b.entry_speed_kmh, "bound_gateway": bg.entry_speed_kmh}
+    say(f"bound: objective passive {measured_objective(passive.result, zero, v_ref):.3f}, "
+        f"NMPC {nmpc_obj:.3f}, bound {b.objective:.3f} ({b.source}), "
+        f"bound_gateway {bg.objective:.3f} ({bg.source})")
+    return Bounds(b, bg, nmpc_obj, entry, prob.n, k0 * dt, round(compile_s, 2), key,
+                  runs=runs)
+
+
+def _passes(run: Any, full: FloatArray) -> bool:
+    """Whether the gateway applied every value of `full` unchanged in the run."""
+    records = run.records if hasattr(run, "records") else run.run.records
+    applied = np.array([0.0] + [r.correction for r in records])
+    m = min(applied.size, full.size)
+    return bool(np.all(np.abs(applied[:m] - full[:m]) < 1e-9)) and not np.any(full[m:])
 
 
 def add_subparser(sub: Any) -> None:
@@ -282,23 +453,21 @@ def add_subparser(sub: Any) -> None:
 
     p = sub.add_parser(
         "bound",
-        description="Optimise the whole correction sequence offline, non-causally, on the "
-                    "plant itself for a scenario (same delay, lag, torque, rate and window "
-                    "limits as the gateway), starting from the NMPC's corrections; write "
-                    "its trace and print its KPIs beside passive.")
+        description="Compute the bounds of a scenario offline, non-causally, on the plant "
+                    "itself: `bound` within the actuator's limits (correction and motor "
+                    "torque limits, delay, lag), `bound_gateway` within the gateway's whole "
+                    "safety layer (rate and window limits too); replay both in lockstep, "
+                    "write their traces and print their KPIs beside passive and the NMPC.")
     add_run_arguments(p, "out/bound")
+    p.add_argument("--no-cache", action="store_true",
+                   help="recompute the bounds even if cached")
     p.set_defaults(func=_run_cmd)
 
 
 def _run_cmd(args: Any) -> int:
-    import json
-    from dataclasses import replace
-    from pathlib import Path
-
     from gateway.common import log as glog
     from gateway.config import load_config
-    from gateway.tools import kpi
-    from gateway.tools.runs import run_and_analyze
+    from gateway.tools.runs import progress, run_and_analyze
     from sim.params import load_params
     from sim.scenario import load_scenario
 
@@ -308,18 +477,47 @@ def _run_cmd(args: Any) -> int:
     scenario = load_scenario(args.scenario)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+
+    def say(text: str) -> None:
+        progress(text, "bound")
+
     passive = run_and_analyze("passive", replace(cfg, controller=replace(
         cfg.controller, kind="passive")), scenario, params, args.seed, out)
     nmpc = run_and_analyze("nmpc", cfg, scenario, params, args.seed, out)
-    bound = bound_run(cfg, scenario, params, args.seed, out, nmpc)
-    red = kpi.reduction_pct(passive.result.kpis, bound.result.kpis)
+    bounds = compute_bounds(cfg, scenario, params, args.seed, cache=not args.no_cache,
+                            progress=say, out=out, passive=passive, nmpc=nmpc)
+    k = {"passive": passive.result.kpis, "nmpc": nmpc.result.kpis,
+         "bound": bounds.bound.kpis, "bound_gateway": bounds.bound_gateway.kpis}
+    red = {c: kpi.reduction_pct(k["passive"], k[c]) for c in ("nmpc", "bound", "bound_gateway")}
     if args.json:
-        print(json.dumps({"scenario": scenario.name, "passive": passive.result.kpis,
-                          "bound": bound.result.kpis, "reduction_pct": red,
-                          "trace": str(bound.trace_path)}))
-    else:
-        for key in kpi.KPI_KEYS:
-            print(f"{key:<22}{passive.result.kpis[key]:>11.4f}{bound.result.kpis[key]:>11.4f}"
-                  f"{red[key]:>9.1f}%")
-        print(f"trace: {bound.trace_path}")
+        rep = bounds.to_json()
+        rep.update({"scenario": scenario.name, "kpis": k, "reduction_pct": red,
+                    "traces": [str(r.trace_path) for r in (passive, nmpc)]
+                    + [str(out / f"{c}.log") for c in ("bound", "bound_gateway")]})
+        print(json.dumps(_clean(rep)))
+        return 0
+    cols = ("passive", "nmpc", "bound", "bound_gateway")
+    print(f"scenario {scenario.name}: KPIs in the event window, reductions against passive")
+    print(f"{'KPI':<22}" + "".join(f"{c:>14}" for c in cols)
+          + "".join(f"{c + ' %':>16}" for c in cols[1:]))
+    for key in kpi.KPI_KEYS:
+        print(f"{key:<22}" + "".join(f"{k[c][key]:>14.4f}" for c in cols)
+              + "".join(f"{red[c][key]:>15.1f}%" for c in cols[1:]))
+    print("entry speed [km/h]: " + ", ".join(
+        f"{c} {v:.2f}" for c, v in bounds.entry_speed_kmh.items()))
+    for label, b in (("bound", bounds.bound), ("bound_gateway", bounds.bound_gateway)):
+        starts = ", ".join(f"{s['name']} {s['objective']:.3f}" for s in b.starts)
+        print(f"{label}: objective {b.objective:.3f} (NMPC {bounds.nmpc_objective:.3f}), "
+              f"kept: {b.source}; {len(b.starts)} starts ({starts}), {b.iterations} "
+              f"iterations, {b.seconds:.1f} s" + (" (cached)" if bounds.cached else ""))
     return 0
+
+
+def _clean(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, float):
+        return round(obj, 6) if math.isfinite(obj) else None
+    return obj
