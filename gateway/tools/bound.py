@@ -25,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -182,7 +183,7 @@ def measured_objective(res: TraceResult, u: FloatArray, v_ref_kmh: float) -> flo
     j = res.kpis["rms_acc_error"] ** 2 * (s.stop - s.start)
     over = abs(entry_speed_kmh(res) - v_ref_kmh) / 3.6 - ENTRY_TOL_KMH / 3.6
     pen = opt.SPEED_WEIGHT * over * over if over > 0.0 else 0.0
-    return j + opt.regulariser(u)[0] + pen
+    return float(j + opt.regulariser(u)[0] + pen)
 
 
 @dataclass
@@ -277,7 +278,7 @@ def _outcome(res: TraceResult, full: FloatArray, v_ref: float, source: str,
         objective=measured_objective(res, full, v_ref), source=source,
         starts=[{"name": s.name, "objective": s.objective, "iterations": s.iterations,
                  "evaluations": s.evaluations, "seconds": round(s.seconds, 2),
-                 "stages": s.history} for s in starts],
+                 "stages": s.history, "pruned": s.pruned} for s in starts],
         seconds=round(seconds, 2), iterations=sum(s.iterations for s in starts),
         u=[float(x) for x in full])
 
@@ -390,11 +391,12 @@ def _compute(cfg: GatewayConfig, scenario: Any, params: Any, seed: int,
     def tell(text: str) -> None:
         say(f"bound: {text}")
 
+    say(f"bound: compiled in {compile_s:.1f} s")
+
     t1 = time.perf_counter()
     phys = stages(None)
-    starts_p = [opt.optimise(phys, "nmpc", u_nmpc, lo, hi, say=tell),
-                opt.optimise(phys, "zero", zero, lo, hi, say=tell)]
-    best_p = min(starts_p, key=lambda s: s.objective)
+    starts_p = opt.optimise(phys, {"nmpc": u_nmpc, "zero": zero}, lo, hi, say=tell)
+    best_p = min((s for s in starts_p if not s.pruned), key=lambda s: s.objective)
     full_p = _full(k0, np.round(best_p.u, 2), n_all)
     pcfg = replace(cfg, safety=physical_safety(cfg.safety))
     run_p, res_p = _replay("bound", pcfg, scenario, params, seed, Schedule(0.0, dt, full_p), out)
@@ -407,10 +409,9 @@ def _compute(cfg: GatewayConfig, scenario: Any, params: Any, seed: int,
     def proj(u: FloatArray) -> FloatArray:
         return opt.project(u, limits.lags, cfg.safety, setup.request, dt)
 
-    starts_g = [opt.optimise(gw[-1:], "bound", proj(best_p.u), lo, hi,
-                             iterations=opt.ITERATIONS[-1:], say=tell),
-                opt.optimise(gw, "nmpc", u_nmpc, lo, hi, say=tell)]
-    best_g = min(starts_g, key=lambda s: s.objective)
+    starts_g = opt.optimise(gw, {"bound": proj(opt.fit_window(best_p.u, limits)),
+                                 "nmpc": u_nmpc}, lo, hi, say=tell)
+    best_g = min((s for s in starts_g if not s.pruned), key=lambda s: s.objective)
     seq_g = proj(np.concatenate((best_g.u, np.zeros(TAIL))))
     full_g = _full(k0, seq_g, n_all)
     run_g, res_g = _replay("bound_gateway", cfg, scenario, params, seed,
@@ -467,7 +468,7 @@ def add_subparser(sub: Any) -> None:
 def _run_cmd(args: Any) -> int:
     from gateway.common import log as glog
     from gateway.config import load_config
-    from gateway.tools.runs import progress, run_and_analyze
+    from gateway.tools.runs import run_and_analyze
     from sim.params import load_params
     from sim.scenario import load_scenario
 
@@ -479,7 +480,7 @@ def _run_cmd(args: Any) -> int:
     out.mkdir(parents=True, exist_ok=True)
 
     def say(text: str) -> None:
-        progress(text, "bound")
+        print(text, file=sys.stderr, flush=True)
 
     passive = run_and_analyze("passive", replace(cfg, controller=replace(
         cfg.controller, kind="passive")), scenario, params, args.seed, out)

@@ -33,6 +33,7 @@ SPEED_TOL_M_S = 0.1 / 3.6  # entry speed held within this of the reference run's
 SPEED_WEIGHT = 1e5  # penalty per (m/s)^2 beyond the tolerance
 LIMIT_WEIGHT = 10.0  # penalty per N m^2 beyond the gateway's rate and window limits
 WINDOW_MARGIN_NM = 0.25  # the window limit is aimed this far inside
+PRUNE = 1.3  # after the first stage, starts worse than this times the best one are left
 
 
 @dataclass(frozen=True)
@@ -104,6 +105,7 @@ class StartResult:
     evaluations: int
     seconds: float
     history: list[float] = field(default_factory=list)  # objective after each stage
+    pruned: bool = False  # left after the first stage (far behind the best start)
 
 
 class Objective:
@@ -125,27 +127,48 @@ class Objective:
         return total, grad
 
 
-def optimise(stages: list[Objective], name: str, u0: FloatArray, lo: FloatArray,
-             hi: FloatArray, iterations: tuple[int, ...] = ITERATIONS,
-             say: Callable[[str], None] | None = None) -> StartResult:
-    """Run one start through every continuation stage; the result of the last stage."""
+def _stage(stage: Objective, r: StartResult, lo: FloatArray, hi: FloatArray, n_it: int,
+           say: Callable[[str], None] | None) -> None:
     t0 = time.perf_counter()
-    u = np.clip(u0, lo, hi)
-    its = evals = 0
-    hist = []
-    bounds = list(zip(lo, hi, strict=True))
-    for stage, n_it in zip(stages, iterations, strict=True):
-        res = minimize(stage, u, jac=True, method="L-BFGS-B", bounds=bounds,
-                       options={"maxiter": n_it, "maxcor": 20, "ftol": 1e-10, "gtol": 1e-8})
-        u = np.clip(res.x, lo, hi)
-        its += int(res.nit)
-        evals += int(res.nfev)
-        hist.append(float(res.fun))
-        if say is not None:
-            say(f"start {name}: a_d {stage.shoot.a_d:.0f}/rad: objective {res.fun:.4f} "
-                f"after {res.nit} iterations")
-    final = stages[-1](u)[0]
-    return StartResult(name, u, float(final), its, evals, time.perf_counter() - t0, hist)
+    res = minimize(stage, r.u, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi, strict=True)),
+                   options={"maxiter": n_it, "maxcor": 20, "ftol": 1e-10, "gtol": 1e-8})
+    r.u = np.clip(res.x, lo, hi)
+    r.iterations += int(res.nit)
+    r.evaluations += int(res.nfev)
+    r.objective = float(res.fun)
+    r.history.append(float(res.fun))
+    r.seconds += time.perf_counter() - t0
+    if say is not None:
+        say(f"start {r.name}: a_d {stage.shoot.a_d:.0f}/rad: objective {res.fun:.4f} after "
+            f"{res.nit} iterations")
+
+
+def optimise(stages: list[Objective], starts: dict[str, FloatArray], lo: FloatArray,
+             hi: FloatArray, iterations: tuple[int, ...] = ITERATIONS,
+             say: Callable[[str], None] | None = None) -> list[StartResult]:
+    """Every start through the first continuation stage; those within `PRUNE` of the best
+    on through the others (the objective of the last stage they reached is theirs)."""
+    out = [StartResult(name, np.clip(u0, lo, hi), math.inf, 0, 0, 0.0)
+           for name, u0 in starts.items()]
+    for r in out:
+        _stage(stages[0], r, lo, hi, iterations[0], say)
+    best = min(r.objective for r in out)
+    for r in out:
+        if r.objective > PRUNE * best:
+            r.pruned = True
+            if say is not None:
+                say(f"start {r.name}: pruned (objective {r.objective:.4f} against {best:.4f})")
+            continue
+        for stage, n_it in zip(stages[1:], iterations[1:], strict=True):
+            _stage(stage, r, lo, hi, n_it, say)
+    return out
+
+
+def fit_window(u: FloatArray, limits: Limits) -> FloatArray:
+    """`u` scaled so that its largest change within a window is within the window limit."""
+    ext = np.concatenate((np.zeros(limits.lags), u))
+    swing = max(float(np.max(np.abs(ext[d:] - ext[:-d]))) for d in range(1, limits.lags + 1))
+    return u * min(1.0, limits.delta / swing) if swing > 0.0 else u
 
 
 def project(u: FloatArray, lead: int, cfg: SafetyConfig, request: float,

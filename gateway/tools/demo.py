@@ -1,11 +1,13 @@
 """`quadgw demo`: the closed-loop experiment in lockstep on the virtual bus.
 
-Runs a scenario (zebra-bump by default, the paper's Section 6.3 test) three times with
-the same plant and seed: passive (the gateway on the bus, correction zero), with the
-NMPC, and with the physical bound (the best correction sequence for this actuator, found
-offline, `gateway.tools.bound`). Each run's frames are written as a candump .log trace and
-analysed by the same code as `quadgw analyze`; the KPI table, the reductions and the
-NMPC's share of the bound's reduction are printed, and the Fig. 27 plot is written.
+Runs a scenario (zebra-bump by default, the paper's Section 6.3 test) with the same plant
+and seed: passive (the gateway on the bus, correction zero), with the NMPC, and the two
+bounds (`gateway.tools.bound`: the best correction sequence within the actuator's limits,
+and within the gateway's whole safety layer, found offline and cached), each replayed.
+Each run's frames are written as a candump .log trace and analysed by the same code as
+`quadgw analyze`; the KPI table, the reductions, the NMPC's share of each bound's
+reduction and the speeds at the KPI window's entry are printed, and the Fig. 27 plot is
+written.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from typing import Any
 from gateway.common.codec import Codec
 from gateway.config import load_config
 from gateway.tools import kpi
+from gateway.tools.bound import entry_speed_kmh
 from gateway.tools.runs import add_run_arguments, run_and_analyze
 
 
@@ -35,12 +38,14 @@ def add_subparser(sub: Any) -> None:
     """Register the `demo` subcommand."""
     p = sub.add_parser(
         "demo",
-        description="Run a scenario in lockstep on the virtual bus three times (passive, "
-                    "NMPC, bound), write the traces and the Fig. 27 plot to the output "
-                    "folder, and print the KPI table (paper eqs 45-48) with the percent "
-                    "reductions and the NMPC's share of the bound's reduction.")
+        description="Run a scenario in lockstep on the virtual bus (passive, NMPC, and the "
+                    "replays of the two bounds), write the traces and the Fig. 27 plot to "
+                    "the output folder, and print the KPI table (paper eqs 45-48) with the "
+                    "percent reductions and the NMPC's share of each bound's reduction.")
     add_run_arguments(p, "out/demo")
-    p.add_argument("--no-bound", action="store_true", help="skip the bound (faster)")
+    p.add_argument("--no-bound", action="store_true", help="skip the bounds (faster)")
+    p.add_argument("--no-cache", action="store_true",
+                   help="recompute the bounds even if cached")
     p.set_defaults(func=_run)
 
 
@@ -61,21 +66,30 @@ def _run(args: argparse.Namespace) -> int:
     runs = [run_and_analyze("passive", passive_cfg, scenario, params, args.seed, out,
                             codec=codec),
             run_and_analyze("nmpc", cfg, scenario, params, args.seed, out, codec=codec)]
+    entry = {r.label: entry_speed_kmh(r.result) for r in runs}
     if not args.no_bound:
-        from gateway.tools.bound import bound_run
+        from gateway.tools.bound import compute_bounds
+        from gateway.tools.runs import progress
 
-        runs.append(bound_run(cfg, scenario, params, args.seed, out, runs[1], codec))
+        bounds = compute_bounds(cfg, scenario, params, args.seed, cache=not args.no_cache,
+                                progress=progress, out=out, passive=runs[0], nmpc=runs[1])
+        for label in ("bound", "bound_gateway"):
+            runs.append(bounds.runs[label])
+            entry[label] = entry_speed_kmh(bounds.runs[label].result)
     plot = out / "demo.png"
     plot_comparison([r.result for r in runs], plot, [r.label for r in runs])
     k = {r.label: r.result.kpis for r in runs}
     report: dict[str, Any] = {
         "scenario": scenario.name,
         "passive": k["passive"], "nmpc": k["nmpc"], "bound": k.get("bound"),
-        "reduction_pct": {"nmpc": kpi.reduction_pct(k["passive"], k["nmpc"]),
-                          "bound": (kpi.reduction_pct(k["passive"], k["bound"])
-                                    if "bound" in k else None)},
+        "bound_gateway": k.get("bound_gateway"),
+        "reduction_pct": {c: (kpi.reduction_pct(k["passive"], k[c]) if c in k else None)
+                          for c in ("nmpc", "bound", "bound_gateway")},
         "of_bound_pct": (share_of_bound(k["passive"], k["nmpc"], k["bound"])
                          if "bound" in k else None),
+        "of_bound_gateway_pct": (share_of_bound(k["passive"], k["nmpc"], k["bound_gateway"])
+                                 if "bound_gateway" in k else None),
+        "entry_speed_kmh": entry,
         "realtime_factor": runs[1].run.realtime_factor,
         "traces": [str(r.trace_path) for r in runs],
         "plot": str(plot),
@@ -96,19 +110,23 @@ def _clean(obj: Any) -> Any:
 
 
 def _table(rep: dict[str, Any]) -> str:
-    cols = [c for c in ("passive", "nmpc", "bound") if rep.get(c) is not None]
-    lines = [f"scenario {rep['scenario']}: KPIs in the event window (paper eqs 45-48)",
-             f"{'KPI':<22}" + "".join(f"{c:>11}" for c in cols)
-             + f"{'NMPC red.':>11}" + (f"{'bound red.':>11}{'of bound':>10}"
-                                       if "bound" in cols else "")]
+    cols = [c for c in ("passive", "nmpc", "bound", "bound_gateway") if rep.get(c) is not None]
+    bounds = [c for c in ("bound", "bound_gateway") if c in cols]
+    short = {"bound": "bound", "bound_gateway": "gw bound"}
+    head = f"{'KPI':<22}" + "".join(f"{short.get(c, c):>11}" for c in cols) + f"{'NMPC red.':>11}"
+    for c in bounds:
+        head += f"{short[c] + ' red.':>15}{'NMPC of it':>11}"
+    lines = [f"scenario {rep['scenario']}: KPIs in the event window (paper eqs 45-48)", head]
     for key in kpi.KPI_KEYS:
         row = f"{key + ' [' + kpi.KPI_UNITS[key] + ']':<22}"
         row += "".join(f"{rep[c][key]:>11.4f}" for c in cols)
         row += f"{rep['reduction_pct']['nmpc'][key]:>10.1f}%"
-        if "bound" in cols:
-            row += f"{rep['reduction_pct']['bound'][key]:>10.1f}%"
-            row += f"{rep['of_bound_pct'][key]:>9.1f}%"
+        for c in bounds:
+            share = rep["of_bound_pct" if c == "bound" else "of_bound_gateway_pct"][key]
+            row += f"{rep['reduction_pct'][c][key]:>14.1f}%{share:>10.1f}%"
         lines.append(row)
+    lines.append("speed at the KPI window's entry [km/h]: " + ", ".join(
+        f"{c} {v:.2f}" for c, v in rep["entry_speed_kmh"].items()))
     lines.append(f"lockstep real-time factor (NMPC run): {rep['realtime_factor']:.1f}x")
     lines.append("traces: " + ", ".join(rep["traces"]))
     lines.append(f"plot: {rep['plot']}")
