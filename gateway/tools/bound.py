@@ -176,6 +176,10 @@ def entry_speed_kmh(res: TraceResult) -> float:
     return float(res.speed[s.start]) * 3.6
 
 
+def _entry_time(res: TraceResult) -> float:
+    return float(res.grid.t[kpi.window_slice(res.distance, res.window).start] + res.grid.t0)
+
+
 def measured_objective(res: TraceResult, u: FloatArray, v_ref_kmh: float) -> float:
     """The bound's objective on a replayed run: sum of squared errors in the window (from
     the measured rms_acc_error, eq 45), the regulariser, the entry-speed penalty."""
@@ -384,6 +388,13 @@ def _compute(cfg: GatewayConfig, scenario: Any, params: Any, seed: int,
     zero = np.zeros(prob.n)
     v_model = [s(zero)[1] for s in shots]
     u_nmpc = nmpc_full[k0:k0 + prob.n]
+    starts = {"nmpc": u_nmpc, "zero": zero}
+    # The NMPC's corrections shifted to where the passive car meets the window (a slower
+    # NMPC run meets it later): the same corrections at the same place on the road.
+    shift = round((_entry_time(nmpc_res) - _entry_time(passive.result)) / dt)
+    if shift:
+        starts["nmpc-aligned"] = _full(0, nmpc_full, n_all + abs(shift))[
+            max(0, k0 + shift):max(0, k0 + shift) + prob.n]
 
     def stages(limits: opt.Limits | None) -> list[opt.Objective]:
         return [opt.Objective(s, v, limits) for s, v in zip(shots, v_model, strict=True)]
@@ -395,7 +406,7 @@ def _compute(cfg: GatewayConfig, scenario: Any, params: Any, seed: int,
 
     t1 = time.perf_counter()
     phys = stages(None)
-    starts_p = opt.optimise(phys, {"nmpc": u_nmpc, "zero": zero}, lo, hi, say=tell)
+    starts_p = opt.optimise(phys, starts, lo, hi, say=tell)
     best_p = min((s for s in starts_p if not s.pruned), key=lambda s: s.objective)
     full_p = _full(k0, np.round(best_p.u, 2), n_all)
     pcfg = replace(cfg, safety=physical_safety(cfg.safety))
@@ -410,7 +421,8 @@ def _compute(cfg: GatewayConfig, scenario: Any, params: Any, seed: int,
         return opt.project(u, limits.lags, cfg.safety, setup.request, dt)
 
     starts_g = opt.optimise(gw, {"bound": proj(opt.fit_window(best_p.u, limits)),
-                                 "nmpc": u_nmpc}, lo, hi, say=tell)
+                                 **{k: v for k, v in starts.items() if k != "zero"}},
+                            lo, hi, say=tell)
     best_g = min((s for s in starts_g if not s.pruned), key=lambda s: s.objective)
     seq_g = proj(np.concatenate((best_g.u, np.zeros(TAIL))))
     full_g = _full(k0, seq_g, n_all)

@@ -144,10 +144,12 @@ def _stage(stage: Objective, r: StartResult, lo: FloatArray, hi: FloatArray, n_i
 
 
 def optimise(stages: list[Objective], starts: dict[str, FloatArray], lo: FloatArray,
-             hi: FloatArray, iterations: tuple[int, ...] = ITERATIONS,
+             hi: FloatArray, iterations: tuple[int, ...] | None = None,
              say: Callable[[str], None] | None = None) -> list[StartResult]:
     """Every start through the first continuation stage; those within `PRUNE` of the best
-    on through the others (the objective of the last stage they reached is theirs)."""
+    on through the others (the objective of the last stage they reached is theirs).
+    `iterations`: per stage (default `ITERATIONS`)."""
+    iterations = ITERATIONS if iterations is None else iterations
     out = [StartResult(name, np.clip(u0, lo, hi), math.inf, 0, 0, 0.0)
            for name, u0 in starts.items()]
     for r in out:

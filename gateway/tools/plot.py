@@ -2,7 +2,9 @@
 
 Longitudinal acceleration (body IMU and front-left-wheel derived, with the eq-37
 reference), speed (with the reference speed in the KPI window), rear-left suspension
-travel and torque correction; passive and controlled runs overlaid; the road event
+travel and torque correction; passive and controlled runs overlaid, each in its own
+colour (from the third trace on, e.g. the bounds, the acceleration panel shows the body
+acceleration only, so the NMPC's and the bounds' curves stay apart); the road event
 shaded where the front axle (light) and the rear axle (grey, as in the paper) cross it.
 Rendered with the Agg canvas directly (no pyplot state, no display needed).
 """
@@ -20,7 +22,8 @@ from gateway.tools import kpi
 if TYPE_CHECKING:
     from gateway.tools.analyze import TraceResult
 
-_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd")
+_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e")
+_STYLES = ("-", "-", "-", (0, (5, 1.5)), "-.")
 _MARGIN_M = 2.0
 
 
@@ -53,18 +56,22 @@ def plot_comparison(results: Sequence[TraceResult], path: str | Path,
             shift = ref_event.start_m - r.event.start_m
         s = r.distance + shift
         tag = label if abs(shift) < 0.05 else f"{label} (shifted {shift:+.2f} m)"
-        ax_acc.plot(s, r.signals.accel_body, color=colour, lw=1.2, label=f"{tag}: body (IMU)")
-        ax_acc.plot(s, r.accel_wheel, color=colour, lw=1.0, ls="--",
-                    label=f"{tag}: from FL wheel")
-        ax_acc.plot(s, r.accel_ref, color=colour, lw=0.9, ls=":", label=f"{tag}: reference")
-        ax_v.plot(s, r.speed * 3.6, color=colour, lw=1.2, label=tag)
+        style = _STYLES[i % len(_STYLES)]
+        ax_acc.plot(s, r.signals.accel_body, color=colour, lw=1.2, ls=style,
+                    label=f"{tag}: body (IMU)")
+        if i < 2:
+            ax_acc.plot(s, r.accel_wheel, color=colour, lw=1.0, ls="--",
+                        label=f"{tag}: from FL wheel")
+            ax_acc.plot(s, r.accel_ref, color=colour, lw=0.9, ls=":",
+                        label=f"{tag}: reference")
+        ax_v.plot(s, r.speed * 3.6, color=colour, lw=1.2, ls=style, label=tag)
         win = kpi.window_slice(r.distance, r.window)
         v_ref = kpi.reference_speed(r.signals.torque_request[win], float(r.speed[win.start]),
                                     r.signals.dt, r.signals.vp)
         ax_v.plot(s[win], v_ref * 3.6, color=colour, lw=0.9, ls=":",
                   label=f"{tag}: reference")
-        ax_susp.plot(s, r.column(SIG_SUSP["RL"]), color=colour, lw=1.2, label=tag)
-        ax_tc.plot(s, r.correction, color=colour, lw=1.2, label=tag)
+        ax_susp.plot(s, r.column(SIG_SUSP["RL"]), color=colour, lw=1.2, ls=style, label=tag)
+        ax_tc.plot(s, r.correction, color=colour, lw=1.2, ls=style, label=tag)
     first = results[0]
     lo, hi = first.window
     for ax in axes:
