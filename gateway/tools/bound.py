@@ -24,8 +24,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
-import sys
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -296,8 +295,9 @@ def compute_bounds(cfg: GatewayConfig, scenario: Any, plant_params: Any, seed: i
     `nmpc_corrections`: the NMPC's applied correction of every gateway cycle (index k at
     t = (k + 1) dt, as `LockstepResult.records`); None runs the NMPC. `passive` / `nmpc`:
     the demo's runs (DemoRun) when already made. `out`: write the bounds' traces there
-    (`bound.log`, `bound_gateway.log`; the runs are in `Bounds.runs`). `cache`: read and
-    write the result in the user cache folder (`cache_dir`); False recomputes.
+    (`bound.log`, `bound_gateway.log`; the runs are in `Bounds.runs`). `cache`: use a
+    result cached in the user cache folder (`cache_dir`); False recomputes. A computed
+    result is cached either way. A study calls this once per cell.
     """
     say = progress or (lambda _text: None)
     if nmpc is not None and nmpc_corrections is None:
@@ -317,13 +317,15 @@ def compute_bounds(cfg: GatewayConfig, scenario: Any, plant_params: Any, seed: i
             return bounds
     bounds = _compute(cfg, scenario, plant_params, seed, nmpc_corrections, say, out,
                       passive, nmpc, key)
-    if cache:
+    data = bounds.to_json()
+    data["u"] = {"bound": bounds.bound.u, "bound_gateway": bounds.bound_gateway.u}
+    try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        data = bounds.to_json()
-        data["u"] = {"bound": bounds.bound.u, "bound_gateway": bounds.bound_gateway.u}
-        tmp = path.with_suffix(".tmp")
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_text(json.dumps(data))
         tmp.replace(path)
+    except OSError as exc:
+        say(f"bound: result not cached ({exc})")
     return bounds
 
 
@@ -458,79 +460,3 @@ def _passes(run: Any, full: FloatArray) -> bool:
     applied = np.array([0.0] + [r.correction for r in records])
     m = min(applied.size, full.size)
     return bool(np.all(np.abs(applied[:m] - full[:m]) < 1e-9)) and not np.any(full[m:])
-
-
-def add_subparser(sub: Any) -> None:
-    """Register the `bound` subcommand."""
-    from gateway.tools.runs import add_run_arguments
-
-    p = sub.add_parser(
-        "bound",
-        description="Compute the bounds of a scenario offline, non-causally, on the plant "
-                    "itself: `bound` within the actuator's limits (correction and motor "
-                    "torque limits, delay, lag), `bound_gateway` within the gateway's whole "
-                    "safety layer (rate and window limits too); replay both in lockstep, "
-                    "write their traces and print their KPIs beside passive and the NMPC.")
-    add_run_arguments(p, "out/bound")
-    p.add_argument("--no-cache", action="store_true",
-                   help="recompute the bounds even if cached")
-    p.set_defaults(func=_run_cmd)
-
-
-def _run_cmd(args: Any) -> int:
-    from gateway.common import log as glog
-    from gateway.config import load_config
-    from gateway.tools.runs import run_and_analyze
-    from sim.params import load_params
-    from sim.scenario import load_scenario
-
-    glog.setup("warning")
-    cfg = load_config(args.config)
-    params = load_params(args.plant_params)
-    scenario = load_scenario(args.scenario)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-
-    def say(text: str) -> None:
-        print(text, file=sys.stderr, flush=True)
-
-    passive = run_and_analyze("passive", replace(cfg, controller=replace(
-        cfg.controller, kind="passive")), scenario, params, args.seed, out)
-    nmpc = run_and_analyze("nmpc", cfg, scenario, params, args.seed, out)
-    bounds = compute_bounds(cfg, scenario, params, args.seed, cache=not args.no_cache,
-                            progress=say, out=out, passive=passive, nmpc=nmpc)
-    k = {"passive": passive.result.kpis, "nmpc": nmpc.result.kpis,
-         "bound": bounds.bound.kpis, "bound_gateway": bounds.bound_gateway.kpis}
-    red = {c: kpi.reduction_pct(k["passive"], k[c]) for c in ("nmpc", "bound", "bound_gateway")}
-    if args.json:
-        rep = bounds.to_json()
-        rep.update({"scenario": scenario.name, "kpis": k, "reduction_pct": red,
-                    "traces": [str(r.trace_path) for r in (passive, nmpc)]
-                    + [str(out / f"{c}.log") for c in ("bound", "bound_gateway")]})
-        print(json.dumps(_clean(rep)))
-        return 0
-    cols = ("passive", "nmpc", "bound", "bound_gateway")
-    print(f"scenario {scenario.name}: KPIs in the event window, reductions against passive")
-    print(f"{'KPI':<22}" + "".join(f"{c:>14}" for c in cols)
-          + "".join(f"{c + ' %':>16}" for c in cols[1:]))
-    for key in kpi.KPI_KEYS:
-        print(f"{key:<22}" + "".join(f"{k[c][key]:>14.4f}" for c in cols)
-              + "".join(f"{red[c][key]:>15.1f}%" for c in cols[1:]))
-    print("entry speed [km/h]: " + ", ".join(
-        f"{c} {v:.2f}" for c, v in bounds.entry_speed_kmh.items()))
-    for label, b in (("bound", bounds.bound), ("bound_gateway", bounds.bound_gateway)):
-        starts = ", ".join(f"{s['name']} {s['objective']:.3f}" for s in b.starts)
-        print(f"{label}: objective {b.objective:.3f} (NMPC {bounds.nmpc_objective:.3f}), "
-              f"kept: {b.source}; {len(b.starts)} starts ({starts}), {b.iterations} "
-              f"iterations, {b.seconds:.1f} s" + (" (cached)" if bounds.cached else ""))
-    return 0
-
-
-def _clean(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, float):
-        return round(obj, 6) if math.isfinite(obj) else None
-    return obj
