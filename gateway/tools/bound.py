@@ -385,10 +385,10 @@ def _compute(cfg: GatewayConfig, scenario: Any, params: Any, seed: int,
     t0 = time.perf_counter()
     road = EffectiveRoad(scenario.road, params.envelope)
     vp = passive.result.signals.vp
-    shots = [Shooting(params, road, prob, vp, a) for a in opt.SMOOTHING]
+    shots = [Shooting(params, road, prob, vp, a, opt.SPEED_TOL_M_S, opt.SPEED_WEIGHT)
+             for a in opt.SMOOTHING]
     compile_s = time.perf_counter() - t0
     zero = np.zeros(prob.n)
-    v_model = [s(zero)[1] for s in shots]
     u_nmpc = nmpc_full[k0:k0 + prob.n]
     starts = {"nmpc": u_nmpc, "zero": zero}
     # The NMPC's corrections shifted to where the passive car meets the window (a slower
@@ -399,7 +399,7 @@ def _compute(cfg: GatewayConfig, scenario: Any, params: Any, seed: int,
             max(0, k0 + shift):max(0, k0 + shift) + prob.n]
 
     def stages(limits: opt.Limits | None) -> list[opt.Objective]:
-        return [opt.Objective(s, v, limits) for s, v in zip(shots, v_model, strict=True)]
+        return [opt.Objective(s, limits) for s in shots]
 
     def tell(text: str) -> None:
         say(f"bound: {text}")

@@ -105,10 +105,16 @@ def _step_with_road(params: PlantParams, road: EffectiveRoad, lo: float,
 
 
 class Shooting:
-    """The compiled objective and gradient of one problem at one backlash smoothing."""
+    """The compiled objective and gradient of one problem at one backlash smoothing.
+
+    Objective: the sum of squared acceleration errors over the window plus
+    `speed_weight (|v_entry - v_ref| - speed_tol)^2` beyond the tolerance (one scalar, so
+    one reverse sweep gives its gradient).
+    """
 
     def __init__(self, params: PlantParams, road: EffectiveRoad, prob: Problem,
-                 vp: kpi.VehicleConstants, a_d: float) -> None:
+                 vp: kpi.VehicleConstants, a_d: float, speed_tol: float,
+                 speed_weight: float) -> None:
         p = with_smoothing(params, a_d)
         n = prob.n
         step = _step_with_road(p, road, prob.station_lo, prob.station_hi)
@@ -119,26 +125,28 @@ class Shooting:
         dref = ca.MX.sym("dref", n)
         wgt = ca.MX.sym("w", n)
         ent = ca.MX.sym("entry", n)
+        v_ref = ca.MX.sym("v_ref")
         _, y = roll(x0, (req + u).T)
         v = y[1, :].T * vp.r_front
         res = 0.5 * vp.rho * vp.cda * v * v + (vp.f0 + vp.f2 * v * v) * vp.m_tot * vp.g
         err = y[0, :].T - (dref - res / vp.m_equiv)  # eq 37 at the wheel speed
         j_err = ca.sum1(wgt * err * err)
         v_entry = ca.dot(ent, v)
-        outs = [j_err, v_entry, ca.gradient(j_err, u), ca.gradient(v_entry, u), err]
-        fn = ca.Function(f"quadgw_bound_shoot_{n}", [u, x0, req, dref, wgt, ent], outs)
+        over = ca.fmax(ca.fabs(v_entry - v_ref) - speed_tol, 0.0)
+        total = j_err + speed_weight * over * over
+        outs = [total, ca.gradient(total, u), j_err, v_entry, err]
+        fn = ca.Function(f"quadgw_bound_shoot_{n}", [u, x0, req, dref, wgt, ent, v_ref], outs)
         self.fn = compiled(fn)
         self.args = [prob.x0, prob.request, prob.drive_ref, prob.weight, prob.entry]
         self.n, self.a_d = n, a_d
-        self.evaluations = 0
+        self.v_ref = float(self.fn(np.zeros(n), *self.args, 0.0)[3])
 
-    def __call__(self, u: FloatArray) -> tuple[float, float, FloatArray, FloatArray]:
-        """(sum of squared errors, entry speed, their gradients) of the sequence `u`."""
-        self.evaluations += 1
-        out = self.fn(u, *self.args)
-        return (float(out[0]), float(out[1]), np.asarray(out[2]).ravel(),
-                np.asarray(out[3]).ravel())
+    def __call__(self, u: FloatArray) -> tuple[float, FloatArray]:
+        """The objective of the sequence `u` (entry speed held to u = 0's) and its gradient."""
+        out = self.fn(u, *self.args, self.v_ref)
+        return float(out[0]), np.asarray(out[1]).ravel()
 
-    def errors(self, u: FloatArray) -> FloatArray:
-        """The acceleration error of every step (diagnostics)."""
-        return np.asarray(self.fn(u, *self.args)[4]).ravel()
+    def evaluate(self, u: FloatArray) -> tuple[float, float, FloatArray]:
+        """(sum of squared errors, entry speed, error of every step) of `u`."""
+        out = self.fn(u, *self.args, self.v_ref)
+        return float(out[2]), float(out[3]), np.asarray(out[4]).ravel()

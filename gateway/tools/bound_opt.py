@@ -86,14 +86,6 @@ def regulariser(u: FloatArray) -> tuple[float, FloatArray]:
     return REG * float(u @ u + du @ du), REG * g
 
 
-def speed_penalty(dv: float) -> tuple[float, float]:
-    """SPEED_WEIGHT (|dv| - tol)^2 beyond the tolerance, and its derivative in dv."""
-    over = abs(dv) - SPEED_TOL_M_S
-    if over <= 0.0:
-        return 0.0, 0.0
-    return SPEED_WEIGHT * over * over, 2.0 * SPEED_WEIGHT * over * math.copysign(1.0, dv)
-
-
 @dataclass
 class StartResult:
     """One start: its name, the sequence reached, the model objective, the work done."""
@@ -111,15 +103,14 @@ class StartResult:
 class Objective:
     """The penalised objective at one smoothing stage, with its gradient."""
 
-    def __init__(self, shoot: Shooting, v_ref: float, limits: Limits | None) -> None:
-        self.shoot, self.v_ref, self.limits = shoot, v_ref, limits
+    def __init__(self, shoot: Shooting, limits: Limits | None) -> None:
+        self.shoot, self.limits = shoot, limits
 
     def __call__(self, u: FloatArray) -> tuple[float, FloatArray]:
         """Objective and gradient of `u`."""
-        j, v, gj, gv = self.shoot(u)
+        total, grad = self.shoot(u)
         r, gr = regulariser(u)
-        p, dp = speed_penalty(v - self.v_ref)
-        total, grad = j + r + p, gj + gr + dp * gv
+        total, grad = total + r, grad + gr
         if self.limits is not None:
             q, gq = self.limits.penalty(u)
             total += LIMIT_WEIGHT * q

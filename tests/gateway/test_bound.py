@@ -117,8 +117,16 @@ def test_model_matches_the_plant(bounds: Any) -> None:
     sc, params, passive = bounds["sc"], bounds["params"], bounds["passive"]
     setup = bound.build_problem(bounds["cfg"], sc, params, passive)
     shoot = Shooting(params, EffectiveRoad(sc.road, params.envelope), setup.prob,
-                     passive.result.signals.vp, 2000.0)
-    j, v, _, _ = shoot(np.zeros(setup.prob.n))
+                     passive.result.signals.vp, 2000.0, opt.SPEED_TOL_M_S, opt.SPEED_WEIGHT)
+    j, v, _ = shoot.evaluate(np.zeros(setup.prob.n))
+    # the gradient is exact: against a central difference on one knot near the window
+    u = np.zeros(setup.prob.n)
+    _, g = shoot(u)
+    i = int(np.argmax(np.abs(g)))
+    du = np.zeros_like(u)
+    du[i] = 1e-4
+    fd = (shoot(u + du)[0] - shoot(u - du)[0]) / 2e-4
+    assert fd == pytest.approx(g[i], rel=1e-3)
     r = passive.result
     measured = r.kpis["rms_acc_error"] ** 2 * setup.prob.weight.sum()
     assert j == pytest.approx(measured, rel=0.02)  # the sensor noise and filter differ
