@@ -50,6 +50,10 @@ TAIL = 40  # cycles after the last knot in the schedule (the limiter's ramp to z
 Progress = Callable[[str], None]
 
 
+class BoundError(ValueError):
+    """A scenario without a bound (e.g. the gateway never becomes active in it)."""
+
+
 @dataclass
 class Schedule:
     """A correction sequence: value `u[k]` commanded at time `t0 + k * dt`, zero outside."""
@@ -216,7 +220,7 @@ def build_problem(cfg: GatewayConfig, scenario: Any, params: Any, passive: Any,
     g0, g1 = s_win.start + g_off, s_win.stop + g_off  # grid sample g is at t = g dt
     active = [j + 1 for j, r in enumerate(run.records) if r.state is GwState.ACTIVE]
     if not active:
-        raise ValueError("the gateway never becomes active in this scenario")
+        raise BoundError("the gateway never becomes active in this scenario")
     phases = scenario.driver
     state = driver_start(phases, scenario.initial_speed_m_s)
     last_phase = 0
@@ -230,7 +234,7 @@ def build_problem(cfg: GatewayConfig, scenario: Any, params: Any, passive: Any,
     s0 = k0 + delay
     n = g1 - 1 - s0
     if n < 2 * ENTRY_HALF + 2 or g0 - ENTRY_HALF - 1 - s0 < 0:
-        raise ValueError("the KPI window begins too soon after the first active cycle")
+        raise BoundError("the KPI window begins too soon after the first active cycle")
     steps = np.arange(n)
     request = truth.torque_request[s0 - delay + steps]
     req_grid = res.column(SIG_TORQUE_REQ)[steps + s0 + 1 - g_off]

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from gateway.tools import kpi
-from gateway.tools.bound import compute_bounds
+from gateway.tools.bound import BoundError, compute_bounds
 
 
 def add_subparser(sub: Any) -> None:
@@ -56,8 +56,12 @@ def _run_cmd(args: Any) -> int:
     passive = run_and_analyze("passive", replace(cfg, controller=replace(
         cfg.controller, kind="passive")), scenario, params, args.seed, out)
     nmpc = run_and_analyze("nmpc", cfg, scenario, params, args.seed, out)
-    bounds = compute_bounds(cfg, scenario, params, args.seed, cache=not args.no_cache,
-                            progress=say, out=out, passive=passive, nmpc=nmpc)
+    try:
+        bounds = compute_bounds(cfg, scenario, params, args.seed, cache=not args.no_cache,
+                                progress=say, out=out, passive=passive, nmpc=nmpc)
+    except BoundError as exc:
+        print(f"bound: {scenario.name}: {exc}", file=sys.stderr)
+        return 2
     k = {"passive": passive.result.kpis, "nmpc": nmpc.result.kpis,
          "bound": bounds.bound.kpis, "bound_gateway": bounds.bound_gateway.kpis}
     red = {c: kpi.reduction_pct(k["passive"], k[c]) for c in ("nmpc", "bound", "bound_gateway")}

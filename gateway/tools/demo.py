@@ -68,14 +68,18 @@ def _run(args: argparse.Namespace) -> int:
             run_and_analyze("nmpc", cfg, scenario, params, args.seed, out, codec=codec)]
     entry = {r.label: entry_speed_kmh(r.result) for r in runs}
     if not args.no_bound:
-        from gateway.tools.bound import compute_bounds
+        from gateway.tools.bound import BoundError, compute_bounds
         from gateway.tools.runs import progress
 
-        bounds = compute_bounds(cfg, scenario, params, args.seed, cache=not args.no_cache,
-                                progress=progress, out=out, passive=runs[0], nmpc=runs[1])
-        for label in ("bound", "bound_gateway"):
-            runs.append(bounds.runs[label])
-            entry[label] = entry_speed_kmh(bounds.runs[label].result)
+        try:
+            bounds = compute_bounds(cfg, scenario, params, args.seed, cache=not args.no_cache,
+                                    progress=progress, out=out, passive=runs[0], nmpc=runs[1])
+        except BoundError as exc:
+            progress(f"bound: none for {scenario.name}: {exc}")
+        else:
+            for label in ("bound", "bound_gateway"):
+                runs.append(bounds.runs[label])
+                entry[label] = entry_speed_kmh(bounds.runs[label].result)
     plot = out / "demo.png"
     plot_comparison([r.result for r in runs], plot, [r.label for r in runs])
     k = {r.label: r.result.kpis for r in runs}
