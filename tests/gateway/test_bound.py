@@ -182,3 +182,20 @@ def test_replay_passes_the_limiter() -> None:
     run = run_lockstep(cfg, sc, params, controller=ctrl, hook=ctrl.hook, duration=5.5)
     applied = [r.correction for r in run.records]
     assert max(applied) == pytest.approx(cfg.safety.corr_max_nm)
+
+
+@pytest.mark.slow
+def test_compute_bounds_from_corrections_alone(bounds: Any,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """The per-cell call of a study: only the NMPC's corrections are given."""
+    monkeypatch.setattr(bound, "cache_dir", lambda: bounds["cache"])
+    monkeypatch.setattr(opt, "SMOOTHING", (2000.0,))
+    monkeypatch.setattr(opt, "ITERATIONS", (2,))
+    b = bounds
+    corr = [r.correction for r in b["nmpc"].run.records]
+    res = bound.compute_bounds(b["cfg"], b["sc"], b["params"], 0, nmpc_corrections=corr,
+                               cache=False)
+    # the NMPC's corrections replayed through the gateway give the NMPC's own objective
+    assert res.nmpc_objective == pytest.approx(b["res"].nmpc_objective, rel=1e-9)
+    assert res.bound.objective <= res.bound_gateway.objective <= res.nmpc_objective
+    assert res.key == b["res"].key
