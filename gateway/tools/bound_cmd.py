@@ -82,7 +82,9 @@ def _run_cmd(args: Any) -> int:
     print("entry speed [km/h]: " + ", ".join(
         f"{c} {v:.2f}" for c, v in bounds.entry_speed_kmh.items()))
     for label, b in (("bound", bounds.bound), ("bound_gateway", bounds.bound_gateway)):
-        starts = ", ".join(f"{s['name']} {s['objective']:.3f}" for s in b.starts)
+        starts = ", ".join(f"{s['name']} {s['objective']:.3f}"
+                           + (" pruned after the first stage" if s["pruned"] else "")
+                           for s in b.starts)
         print(f"{label}: objective {b.objective:.3f} (NMPC {bounds.nmpc_objective:.3f}), "
               f"kept: {b.source}; {len(b.starts)} starts ({starts}), {b.iterations} "
               f"iterations, {b.seconds:.1f} s" + (" (cached)" if bounds.cached else ""))
