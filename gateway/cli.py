@@ -34,6 +34,8 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
      "the best reduction any controller with this actuator could reach"),
     ("analyze", "gateway.tools.analyze_cmd",
      "comfort KPIs of one trace, or of a passive and a controlled trace"),
+    ("survey", "gateway.tools.survey",
+     "build the route map from recorded passive laps (path and road heights)"),
     ("log", "gateway.tools.logcmd", "record every CAN frame of a channel to a trace file"),
     ("bench", "gateway.tools.bench", "speed figures: solver, sim, latency"),
     ("tune", "gateway.tools.tune",

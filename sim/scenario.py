@@ -52,8 +52,16 @@ class RoadSpec:
 
 @dataclass(frozen=True)
 class RouteSpec:
-    """The straight surveyed route: geometry, base point, survey resolution and error."""
+    """The surveyed route: geometry, base point, survey resolution and error.
 
+    `kind` straight: along `heading_deg`; curve: `straight_m` along `heading_deg`, an arc
+    of `radius_m` through `angle_deg` (positive turns left), then straight to the end.
+    """
+
+    kind: str = field(default="straight", metadata={"choices": ("straight", "curve")})
+    straight_m: float = field(default=30.0, metadata=rng(0.0, 5000.0))
+    radius_m: float = field(default=40.0, metadata=rng(5.0, 10000.0))
+    angle_deg: float = field(default=60.0, metadata=rng(-180.0, 180.0))
     heading_deg: float = field(default=0.0, metadata=rng(0.0, 360.0))
     base_lat_deg: float = field(default=51.2431, metadata=rng(-89.0, 89.0))
     base_lon_deg: float = field(default=-0.5895, metadata=rng(-180.0, 180.0))
@@ -181,7 +189,29 @@ def build_scenario(spec: ScenarioSpec, source: str = "scenario",
         zr = zr + r.survey_noise_m * gen.standard_normal(n)
     route = straight_route(r.length_m, r.survey_spacing_m, r.heading_deg, r.base_lat_deg,
                            r.base_lon_deg, zl, zr, r.origin_east_m, r.origin_north_m)
+    if r.kind == "curve":
+        east, north = _curve(stations, r)
+        route = RouteMap(stations, east, north, zl, zr, r.base_lat_deg, r.base_lon_deg)
     return Scenario(spec, profile, route, source)
+
+
+def _curve(s: np.ndarray, r: RouteSpec) -> tuple[np.ndarray, np.ndarray]:
+    """East/north of a straight, an arc and a straight at stations `s` (heading integrated
+    exactly: the heading changes linearly with station along the arc)."""
+    psi0 = math.radians(r.heading_deg)
+    turn = math.radians(r.angle_deg)
+    arc = abs(turn) * r.radius_m
+    curv = math.copysign(1.0 / r.radius_m, -turn)  # heading is clockwise: left is negative
+    s1 = np.clip(s - r.straight_m, 0.0, arc)
+    s2 = np.maximum(s - r.straight_m - arc, 0.0)
+    sa = np.minimum(s, r.straight_m)
+    e = sa * math.sin(psi0)
+    n = sa * math.cos(psi0)
+    psi = psi0 + curv * s1
+    e = e + (np.cos(psi0) - np.cos(psi)) / curv
+    n = n + (np.sin(psi) - np.sin(psi0)) / curv
+    psi1 = psi0 + curv * arc
+    return (r.origin_east_m + e + s2 * math.sin(psi1), r.origin_north_m + n + s2 * math.cos(psi1))
 
 
 def _road(spec: ScenarioSpec, source: str, base_dir: Path) -> RoadProfile:

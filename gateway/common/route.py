@@ -34,6 +34,7 @@ WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
 WGS84_B = WGS84_A * (1.0 - WGS84_F)
 
 COLUMNS = ("station_m", "east_m", "north_m", "z_left_m", "z_right_m")
+SIGMA_COLUMN = "z_sigma_m"  # optional last column of a surveyed map: height uncertainty
 _GEODETIC_ITERATIONS = 4
 
 FloatArray = NDArray[np.float64]
@@ -95,7 +96,8 @@ class RouteMap:
     # ---- file I/O ---------------------------------------------------------------------
     @classmethod
     def load(cls, path: str | Path) -> RouteMap:
-        """Read a route CSV (base point header line, column header, rows)."""
+        """Read a route CSV (base point header line, column header, rows); an optional last
+        column `z_sigma_m` (a survey's height uncertainty) is checked and not used."""
         src = str(path)
         try:
             lines = Path(path).read_text(encoding="utf-8").splitlines()
@@ -121,15 +123,19 @@ class RouteMap:
             cells = [c.strip() for c in line.split(",")]
             if header is None:
                 header = cells
-                if tuple(header) != COLUMNS:
+                if tuple(header) not in (COLUMNS, (*COLUMNS, SIGMA_COLUMN)):
                     raise RouteError(f"{src}:{lineno}: expected the columns "
-                                     f"{','.join(COLUMNS)}, got {line!r}")
+                                     f"{','.join(COLUMNS)}[,{SIGMA_COLUMN}], got {line!r}")
                 continue
-            if len(cells) != len(COLUMNS):
-                raise RouteError(f"{src}:{lineno}: expected {len(COLUMNS)} values, "
+            if len(cells) != len(header):
+                raise RouteError(f"{src}:{lineno}: expected {len(header)} values, "
                                  f"got {len(cells)}")
             try:
-                rows.append([float(c) for c in cells])
+                vals = [float(c) for c in cells]
+                if len(vals) > len(COLUMNS) and not vals[-1] >= 0.0:
+                    raise RouteError(f"{src}:{lineno}: {SIGMA_COLUMN} must be a number >= 0, "
+                                     f"got {cells[-1]!r}")
+                rows.append(vals[:len(COLUMNS)])
             except ValueError as exc:
                 raise RouteError(f"{src}:{lineno}: not a number in {line!r}") from exc
         for key in ("base_lat_deg", "base_lon_deg"):
