@@ -191,7 +191,8 @@ def build_scenario(spec: ScenarioSpec, source: str = "scenario",
                            r.base_lon_deg, zl, zr, r.origin_east_m, r.origin_north_m)
     if r.kind == "curve":
         east, north = _curve(stations, r)
-        route = RouteMap(stations, east, north, zl, zr, r.base_lat_deg, r.base_lon_deg)
+        route = RouteMap(stations.astype(np.float64), east, north, zl, zr, r.base_lat_deg,
+                         r.base_lon_deg)
     return Scenario(spec, profile, route, source)
 
 

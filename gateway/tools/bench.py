@@ -4,6 +4,8 @@
   previews and torque histories of a closed-loop zebra-bump run (nmpc.bench).
 - sim: real-time factors of the plant alone and of the lockstep closed loop (passive and
   NMPC), each timed in the same run, and their ratio.
+- survey: route maps surveyed from simulated passive laps against the true roads
+  (gateway.tools.survey_bench).
 - latency: the daemon in real time on the virtual bus against the real-time plant in a
   thread: time from the last input frame a cycle used to its torque frame on the bus,
   and the loop's deadline lateness.
@@ -171,8 +173,10 @@ def add_subparser(sub: Any) -> None:
         description="Measure on this host: `solver` (RTI step vs full ipopt on the states "
                     "of a closed-loop zebra-bump run), `sim` (real-time factor of the "
                     "lockstep run and of the plant alone), `latency` (last input frame "
-                    "to torque frame, and loop lateness, in real time on the virtual bus).")
-    p.add_argument("what", choices=("solver", "sim", "latency"))
+                    "to torque frame, and loop lateness, in real time on the virtual bus), "
+                    "`survey` (route maps surveyed from passive laps against the true "
+                    "roads, and the NMPC's reduction kept with a surveyed map).")
+    p.add_argument("what", choices=("solver", "sim", "latency", "survey"))
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--config", metavar="FILE", help="gateway configuration")
     p.add_argument("--duration", type=float, default=10.0,
@@ -191,6 +195,10 @@ def _run(args: argparse.Namespace) -> int:
         out = bench_solver(cfg, max_cases=args.max_cases)
     elif args.what == "sim":
         out = bench_sim(cfg)
+    elif args.what == "survey":
+        from gateway.tools.survey_bench import bench_survey
+
+        out = bench_survey(cfg)
     else:
         out = bench_latency(cfg, duration=args.duration)
     if args.json:

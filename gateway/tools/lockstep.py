@@ -54,7 +54,7 @@ def run_lockstep(cfg: GatewayConfig, scenario: Any, plant_params: Any, seed: int
                  progress: Callable[[float, float], None] | None = None,
                  hook: Callable[[float, GatewayCore, Any], FaultBit | None] | None = None,
                  tamper: Callable[[float, can.Message], can.Message | None] | None = None,
-                 ) -> LockstepResult:
+                 route: Any = None) -> LockstepResult:
     """Run `scenario` with the plant and the gateway in lockstep; return the run's data.
 
     `record` receives every frame in bus order (a trace writer); `hook(t, core, plant)` is
@@ -62,7 +62,8 @@ def run_lockstep(cfg: GatewayConfig, scenario: Any, plant_params: Any, seed: int
     msg)` sees every frame on its way into the gateway and may change or drop it (fault
     injection in tests). The solver's wall-clock
     budget is lifted (simulated time does not wait for it), so that a run depends on its
-    inputs only; budget overruns are tested on purpose elsewhere.
+    inputs only; budget overruns are tested on purpose elsewhere. `route`, if given, is
+    the gateway's route map instead of the scenario's (a surveyed map on the true road).
     """
     from sim.node import PlantNode
 
@@ -76,7 +77,8 @@ def run_lockstep(cfg: GatewayConfig, scenario: Any, plant_params: Any, seed: int
     try:
         codec = Codec()
         store = LatestValueStore(RxChecker(codec, cfg.logging.rate_limit_s))
-        core = build_core(cfg, codec, store, scenario.route, controller)
+        core = build_core(cfg, codec, store, scenario.route if route is None else route,
+                          controller)
         core.report_solver_time = False  # the trace depends on the inputs only
         plant = PlantNode(plant_params, scenario, plant_bus, seed=seed)
         period = core.period

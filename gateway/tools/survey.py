@@ -27,8 +27,7 @@ from gateway.common.route import COLUMNS, SIGMA_COLUMN, RouteMap
 from gateway.common.schema import ConfigError
 from gateway.tools.analyze import AnalysisError, DecodedTrace, read_trace
 from gateway.tools.road_estimate import corner_offsets
-from gateway.tools.survey_laps import (Lap, SurveyError, lap_from_trace, lap_stations,
-                                       reference_path)
+from gateway.tools.survey_laps import Lap, SurveyError, lap_from_trace, lap_stations, reference_path
 from nmpc.model import ModelParams
 
 FloatArray = np.ndarray
@@ -57,7 +56,7 @@ def deenvelope(s: FloatArray, w: FloatArray, env: EnvelopeParams,
 
 def _highpass(s: FloatArray, z: FloatArray, wavelength_m: float) -> FloatArray:
     ds = float(s[1] - s[0])
-    size = max(int(round(wavelength_m / ds)), 1)
+    size = max(round(wavelength_m / ds), 1)
     out: FloatArray = z - uniform_filter1d(z, size, mode="nearest")
     return out
 

@@ -27,7 +27,7 @@ FloatArray = NDArray[np.float64]
 CORNER_NAMES = ("FL", "FR", "RL", "RR")
 LAT, LON = "VBOX_RTK_LAT.LatitudeRTK", "VBOX_RTK_LON.LongitudeRTK"
 SOLUTION, SATS = "VBOX_RTK_LAT.SolutionType", "VBOX_1.Satellites"
-EDGE_S = 2.0  # the start and end of a lap (filter transients) are not used
+EDGE_S = 1.0  # the start and end of a lap (filter transients) are not used
 NEEDED = (*(f"SuspensionTravel.SuspTravel{c}" for c in CORNER_NAMES),
           "IMU_Accel.AccelVertical", "IMU_Accel.AccelLongitudinal",
           "WheelSpeeds.WheelSpeedFL", LAT, LON)
@@ -136,7 +136,7 @@ def lap_stations(lap: Lap, path: RouteMap, max_lateral_m: float, max_gap_s: floa
     lap.station = np.polyval(coef, lap.odometry) + np.interp(lap.time, tf, resid)
     usable = (lap.time >= tf[0]) & (lap.time <= tf[-1])
     gaps = np.diff(tf) > max_gap_s
-    for i in np.flatnonzero(gaps):
+    for i in np.flatnonzero(gaps).tolist():
         usable &= ~((lap.time > tf[i]) & (lap.time < tf[i + 1]))
         lap.notes.append(f"GPS gap of {tf[i + 1] - tf[i]:.2f} s at station {sf[i]:.1f} m: "
                          f"that stretch not used")
