@@ -4,6 +4,8 @@
   previews and torque histories of a closed-loop zebra-bump run (nmpc.bench).
 - sim: real-time factors of the plant alone and of the lockstep closed loop (passive and
   NMPC), each timed in the same run, and their ratio.
+- survey: route maps surveyed from simulated passive laps against the true roads
+  (gateway.tools.survey_bench).
 - latency: the daemon in real time on the virtual bus against the real-time plant in a
   thread: time from the last input frame a cycle used to its torque frame on the bus,
   and the loop's deadline lateness; beside it on the same bus, in the same run, a bare
@@ -308,8 +310,10 @@ def add_subparser(sub: Any) -> None:
                     "lockstep run and of the plant alone), `latency` (last input frame "
                     "to torque frame, and loop lateness, in real time on the virtual bus, "
                     "beside a bare python-can echo; --hog N: beside N CPU-bound processes, "
-                    "real-time settings on and off).")
-    p.add_argument("what", choices=("solver", "sim", "latency"))
+                    "real-time settings on and off), `survey` (route maps surveyed from "
+                    "passive laps against the true roads, and the NMPC's reduction kept "
+                    "with a surveyed map).")
+    p.add_argument("what", choices=("solver", "sim", "latency", "survey"))
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--config", metavar="FILE", help="gateway configuration")
     p.add_argument("--duration", type=float, default=10.0,
@@ -331,6 +335,10 @@ def _run(args: argparse.Namespace) -> int:
         out = bench_solver(cfg, max_cases=args.max_cases)
     elif args.what == "sim":
         out = bench_sim(cfg)
+    elif args.what == "survey":
+        from gateway.tools.survey_bench import bench_survey
+
+        out = bench_survey(cfg)
     else:
         if args.hog < 0 or args.duration <= 1.0:
             print("quadgw bench: --hog needs N >= 0 and --duration more than 1 s",
