@@ -251,6 +251,7 @@ class RobustSetup:
     plant: Any
     matrix: Matrix
     seed: int = 0
+    with_bound: bool = False
     passive_cache: Mapping[tuple[str, str], RunOutcome] = field(default_factory=dict)
 
 
@@ -284,7 +285,18 @@ def evaluate_cell(setup: RobustSetup, cell: Cell) -> CellResult:
             outs.append(study.closed_loop(cfg, scen, plant, setup.seed))
         except Exception as exc:  # report the cell as failed, keep the study going
             outs.append(_failed(exc))
-    return CellResult(cell, outs[0], outs[1])
+    return CellResult(cell, outs[0], outs[1], _bound(setup, scen, plant) if setup.with_bound
+                      else None)
+
+
+def _bound(setup: RobustSetup, scen: Any, plant: Any) -> dict[str, float] | None:
+    """The cell's physical bound's KPIs (None where the scenario has none, e.g. tip-in)."""
+    from gateway.tools.bound import BoundError, compute_bounds
+
+    try:
+        return dict(compute_bounds(setup.cfg, scen, plant, setup.seed).bound.kpis)
+    except BoundError:
+        return None
 
 
 def run_matrix(setup: RobustSetup, *, jobs: int | None = None, scheduler: Any = None,

@@ -164,6 +164,9 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--plant-params", metavar="FILE", help="base plant parameter file")
     p.add_argument("--set", choices=("all", *SETS), default="all",
                    help="run only the training or the held-out cells (default: all)")
+    p.add_argument("--bound", action="store_true",
+                   help="add each cell's physical bound (an optimisation per cell, cached: "
+                        "minutes per cell the first time)")
     p.add_argument("--seed", type=int, default=0, help="sensor noise seed (default: 0)")
     p.add_argument("--jobs", type=int, default=None,
                    help="local worker processes (default: one per core)")
@@ -195,7 +198,7 @@ def run_cli(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError("--out", "", f"a folder that can be created ({exc})") from None
-    setup = RobustSetup(cfg, load_params(args.plant_params), matrix, args.seed)
+    setup = RobustSetup(cfg, load_params(args.plant_params), matrix, args.seed, args.bound)
 
     def tick(done: int, total: int, elapsed: float) -> None:
         print(study.progress_line("robustness", done, total, elapsed), file=sys.stderr,
