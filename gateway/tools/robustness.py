@@ -161,7 +161,9 @@ def load_matrix(path: str | Path) -> Matrix:
     for name, value in _mapping(doc.get("scenarios"), src, "scenarios").items():
         scenarios[str(name)] = _scenario_entry(value, src, f"scenarios.{name}")
     plants: dict[str, dict[str, float]] = {"nominal": {}}
-    for name, value in _mapping(doc.get("plants", {}), src, "plants").items():
+    raw_plants = doc.get("plants")
+    for name, value in (_mapping(raw_plants, src, "plants") if raw_plants is not None
+                        else {}).items():
         entry = _mapping(value or {}, src, f"plants.{name}")
         try:
             plants[str(name)] = {PLANT_KEYS.get(str(k), str(k)): float(v)
