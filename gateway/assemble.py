@@ -11,9 +11,10 @@ from gateway.common.envelope import envelope
 from gateway.common.route import RouteMap
 from gateway.config import GatewayConfig
 from gateway.controller import NmpcController, ZeroController
-from gateway.core import Controller, GatewayCore
+from gateway.core import AdaptiveController, Controller, GatewayCore
 from gateway.estimator import Estimator
 from gateway.localisation import Localiser
+from gateway.powertrain import PowertrainTracker
 from gateway.preview import PreviewSampler
 from gateway.store import LatestValueStore
 
@@ -25,6 +26,9 @@ def make_controller(cfg: GatewayConfig, period: float) -> Controller:
         return ZeroController(np.zeros(1))
     settings = replace(c.nmpc, loop_dt=period,
                        corr_max=min(c.nmpc.corr_max, cfg.safety.corr_max_nm))
+    ident = cfg.identification
+    if ident.enabled and ident.adapt:  # the compiled function takes delays up to the bound
+        settings = replace(settings, max_delay_s=max(ident.delay_max_s, settings.delay(c.model)))
     model = replace(c.model, torque_min=max(c.model.torque_min, cfg.safety.torque_min_nm),
                     torque_max=min(c.model.torque_max, cfg.safety.torque_max_nm))
     return NmpcController(settings, model, c.speed_ref_tau_s)
@@ -37,8 +41,11 @@ def build_core(cfg: GatewayConfig, codec: Codec, store: LatestValueStore, route:
     period = table.by_name["GW_TorqueCorrection"].period_s
     ctrl = controller if controller is not None else make_controller(cfg, period)
     model = cfg.controller.model
+    tracker = make_tracker(cfg, period, ctrl)
     a, b = model.cg_to_front, model.wheelbase - model.cg_to_front
     horizon = float(ctrl.node_times[-1]) if ctrl.node_times.size else 0.0
+    if tracker is not None and isinstance(ctrl, AdaptiveController):
+        horizon += max(cfg.identification.delay_max_s - tracker.delay_s, 0.0)
     lookahead = a + cfg.safety.speed_max_kmh / 3.6 * horizon
     env = cfg.controller.envelope
     sampler = PreviewSampler(route, lambda s, z: envelope(s, z, env), a, b, ctrl.node_times)
@@ -47,4 +54,19 @@ def build_core(cfg: GatewayConfig, codec: Codec, store: LatestValueStore, route:
                           gps_timeout_s=gps_timeout)
     estimator = Estimator(cfg.estimator, model.radius_front, period)
     return GatewayCore(cfg, codec, store, ctrl, estimator, localiser, sampler,
-                       model.radius_front)
+                       model.radius_front, tracker)
+
+
+def make_tracker(cfg: GatewayConfig, period: float, ctrl: Controller
+                 ) -> PowertrainTracker | None:
+    """The online identification when configured; the controller starts from the figures
+    of its state file, if any."""
+    ident = cfg.identification
+    if not ident.enabled:
+        return None
+    nmpc, model = cfg.controller.nmpc, cfg.controller.model
+    tracker = PowertrainTracker(ident, period, nmpc.delay(model), model.motor_lag,
+                                (cfg.safety.torque_min_nm, cfg.safety.torque_max_nm))
+    if ident.adapt and isinstance(ctrl, AdaptiveController):
+        ctrl.set_powertrain(tracker.delay_s, tracker.lag_s)
+    return tracker

@@ -31,6 +31,8 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("analyze", "gateway.tools.analyze_cmd",
      "comfort KPIs of one trace, or of a passive and a controlled trace"),
     ("log", "gateway.tools.logcmd", "record every CAN frame of a channel to a trace file"),
+    ("identify", "gateway.tools.identify",
+     "powertrain pure delay and lag from the torque traffic of CAN traces"),
     ("bench", "gateway.tools.bench", "speed figures: solver, sim, latency"),
     ("tune", "gateway.tools.tune",
      "brute-force NMPC weight tuning (paper eq 49) in parallel or on Dask"),

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from gateway.common.envelope import EnvelopeParams
 from gateway.common.schema import ConfigError, load_dataclass, read_yaml, rng
+from gateway.ident import IdentSettings
 from nmpc.model import ModelParams
 from nmpc.ocp import NmpcSettings
 
@@ -108,6 +109,7 @@ class GatewayConfig:
     route: RouteConfig = field(default_factory=RouteConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    identification: IdentSettings = field(default_factory=IdentSettings)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
 
 
@@ -119,4 +121,17 @@ def load_config(path: str | Path | None = None) -> GatewayConfig:
         raise ConfigError(str(src), "safety.speed_min_kmh",
                           f"a value below safety.speed_max_kmh ({cfg.safety.speed_max_kmh})",
                           cfg.safety.speed_min_kmh)
+    _check_identification(cfg, str(src))
     return cfg
+
+
+def _check_identification(cfg: GatewayConfig, src: str) -> None:
+    ident = cfg.identification
+    if ident.delay_min_s >= ident.delay_max_s:
+        raise ConfigError(src, "identification.delay_min_s",
+                          f"a value below identification.delay_max_s ({ident.delay_max_s})",
+                          ident.delay_min_s)
+    if ident.lag_min_s >= ident.lag_max_s:
+        raise ConfigError(src, "identification.lag_min_s",
+                          f"a value below identification.lag_max_s ({ident.lag_max_s})",
+                          ident.lag_min_s)

@@ -84,6 +84,21 @@ class NmpcController:
         self.solver.reset()
         self.v_ref = None
 
+    @property
+    def delay_s(self) -> float:
+        """The pure delay compensated now."""
+        return self.solver.delay
+
+    @property
+    def lag_s(self) -> float:
+        """The motor lag of the prediction model now."""
+        return self.solver.lag
+
+    def set_powertrain(self, delay_s: float, lag_s: float) -> None:
+        """Compensate another delay and lag from the next step (`node_times` follow)."""
+        self.solver.set_powertrain(delay_s, lag_s)
+        self.node_times = np.asarray(self.solver.preview_times(), dtype=float)
+
 
 class ZeroController:
     """Passive vehicle: never corrects (same frames on the bus, correction zero)."""

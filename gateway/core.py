@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import can
 import numpy as np
@@ -21,6 +21,7 @@ from gateway.common.log import RateLimitedLog
 from gateway.config import GatewayConfig
 from gateway.estimator import Estimate, Estimator, Measurements
 from gateway.localisation import GpsFix, Localisation, Localiser
+from gateway.powertrain import PowertrainTracker
 from gateway.preview import PreviewSampler
 from gateway.safety import (
     FaultBit,
@@ -72,6 +73,15 @@ class Controller(Protocol):
     def reset(self) -> None: ...
 
 
+@runtime_checkable
+class AdaptiveController(Protocol):
+    """A controller whose compensated delay and lag can change at run time."""
+
+    node_times: np.ndarray
+
+    def set_powertrain(self, delay_s: float, lag_s: float) -> None: ...
+
+
 @dataclass
 class CycleRecord:
     """Per-cycle figures kept for tests, benchmarks and the status frame."""
@@ -103,7 +113,8 @@ class GatewayCore:
 
     def __init__(self, cfg: GatewayConfig, codec: Codec, store: LatestValueStore,
                  controller: Controller, estimator: Estimator, localiser: Localiser,
-                 sampler: PreviewSampler, r_front: float) -> None:
+                 sampler: PreviewSampler, r_front: float,
+                 tracker: PowertrainTracker | None = None) -> None:
         self.cfg, self.codec, self.store = cfg, codec, store
         self.controller, self.estimator = controller, estimator
         self.localiser, self.sampler = localiser, sampler
@@ -111,6 +122,8 @@ class GatewayCore:
         table = codec.table
         self.period = table.by_name["GW_TorqueCorrection"].period_s
         self.status_every = max(1, round(table.by_name["GW_Status"].period_s / self.period))
+        self.ident_every = max(1, round(table.by_name["GW_Ident"].period_s / self.period))
+        self.tracker = tracker
         self.safety = SafetyState()
         self.limiter = LimiterState()
         self.last = CycleRecord()
@@ -154,13 +167,30 @@ class GatewayCore:
         corr, self.limiter = limit_correction(out.correction, active, torque_request, now,
                                               self.period, self.limiter, self.cfg.safety)
         self.controller.commanded(torque_request + corr)
+        if self.tracker is not None:
+            self._track(self.tracker, now, torque_request + (corr if active else 0.0))
         self._account(now, faults, corr, out, loc)
         self._faults_unreported |= faults
         frames = [self.codec.encode("GW_TorqueCorrection", {
             "TorqueCorrection": round(corr, 2), "CorrectionActive": int(active)}, timestamp=now)]
         if self.counters.cycles % self.status_every == 0:
             frames.append(self.status_frame(now))
+        if self.tracker is not None and self.counters.cycles % self.ident_every == 0:
+            frames.append(self.codec.encode("GW_Ident", self.tracker.frame_values(),
+                                            timestamp=now))
         return frames
+
+    def _track(self, tracker: PowertrainTracker, now: float, command: float) -> None:
+        """Feed the powertrain identification; retime the controller when it says so."""
+        inv = self.store.get("INV_Feedback")
+        if inv is None or not (self.store.fresh("INV_Feedback", now)
+                               and self.store.fresh("VCU_TorqueRequest", now)):
+            tracker.gap()
+            return
+        new = tracker.observe(now, command, inv.decoded.values["TorqueActual"])
+        if new is not None and isinstance(self.controller, AdaptiveController):
+            self.controller.set_powertrain(*new)
+            self.sampler.node_times = self.controller.node_times
 
     def status_frame(self, now: float) -> can.Message:
         """GW_Status: the last cycle's state and solver figures, and every fault bit seen

@@ -65,6 +65,31 @@ estimator:
   process_noise: 30.0     # Kalman filter jerk noise density, (m/s^3)^2/Hz
   speed_noise: 0.02       # wheel-speed measurement noise, m/s
 
+identification:          # powertrain pure delay and lag from the car's own CAN traffic (gateway/ident.py)
+  enabled: false          # run the estimator on the live frames, send GW_Ident, follow the estimate
+  adapt: true             # ... and let the NMPC's delay and lag follow a confident estimate
+  state_file: null        # JSON file of the last estimate, read back at start-up (null = none)
+  latency_s: 0.03         # compensated delay = identified pure delay + this bus/loop latency
+  delay_min_s: 0.06       # bounds of the compensated delay (the compiled maximum is delay_max_s)
+  delay_max_s: 0.2
+  lag_min_s: 0.05         # bounds of the prediction model's motor lag
+  lag_max_s: 0.5
+  rate_s_per_s: 0.01      # the compensated delay changes at most this fast
+  lag_rate_pct_per_s: 10.0  # the lag changes at most this share of itself per second
+  gate_delay_ci_s: 0.005  # followed only while the delay's 95 % half-width is within this
+  gate_lag_ci_pct: 10.0   # ... and the lag's within this share of the lag
+  min_events: 2           # ... and at least this many events are in the estimate
+  max_events: 8           # the newest events combined
+  change_nm: 2.0          # command change within change_span_s that marks excitation, N m
+  change_span_s: 0.03
+  min_step_nm: 4.0        # a window whose command moves less is rejected, N m
+  pre_s: 0.05             # fit window: from this long before the first change
+  post_s: 0.8             # ... to this long after the last one
+  max_delay_s: 0.3        # search range of the pure delay
+  min_lag_s: 0.01         # search range of the lag
+  max_lag_s: 1.0
+  max_rmse_ratio: 0.1     # an event whose fit error exceeds this share of its step is rejected
+
 logging:
   level: info             # debug, info, warning, error
   rate_limit_s: 5.0       # a repeated log line is printed at most once per this interval

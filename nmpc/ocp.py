@@ -8,6 +8,13 @@ preview therefore starts at the current wheel positions and covers D plus the ho
 this is the paper's "preview supplied with an offset equal to the pure delay" (§6.2)
 made explicit, and the correction computed now acts from t = D.
 
+Run-time delay and lag. D and the motor lag (eq 27) are parameters of the compiled
+function, so that the gateway can follow an identified powertrain without recompiling:
+the delay part has one interval per loop period up to the largest delay (``max_delay_s``),
+each of a parametric length (`delay_intervals`): D = n periods + a fraction f is the
+last n intervals of a full period, one of f before them and zero-length ones (identity
+steps) before that. ``pending`` keeps one command per interval, oldest first.
+
 Time grid. D in loop periods, then the control steps (default four of 10 ms and four of
 50 ms: their sum is 0.24 s, although §6.2 calls the horizon 200 ms). Each interval is
 integrated with RK4 substeps no longer than ``substep``; the preview (eq 44) has one row
@@ -36,7 +43,7 @@ output (eq 35) and reference (eq 37), which may depend on the driver's request.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, Protocol, TypeAlias
 
 import casadi as ca
@@ -44,7 +51,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gateway.common.schema import rng
-from nmpc.model import N_STATES, ModelParams, body_accel, drag, dynamics, rolling_resistance
+from nmpc.model import IX_TM, N_STATES, ModelParams, body_accel, drag, dynamics, rolling_resistance
 
 FloatArray = NDArray[np.float64]
 
@@ -82,8 +89,9 @@ class NmpcSettings:
 
     Weights in SI: q_acc per (m/s^2)^2 s (stage integral), q_terminal per (m/s^2)^2,
     r_du and r_u per (N m)^2 per step. delay_s None takes the vehicle's pure delay
-    (ModelParams.pure_delay); it must be a multiple of loop_dt. The default steps sum to
-    0.24 s (the paper's "200 ms" horizon of 4 x 10 ms + 4 x 50 ms).
+    (ModelParams.pure_delay); max_delay_s (None: the delay) is the largest delay the
+    compiled function accepts at run time. The default steps sum to 0.24 s (the paper's
+    "200 ms" horizon of 4 x 10 ms + 4 x 50 ms).
     """
 
     steps: tuple[float, ...] = (0.01,) * 4 + (0.05,) * 4
@@ -97,6 +105,7 @@ class NmpcSettings:
     q_speed: float = field(default=1000.0, metadata=rng(0.0, 1e9))
     corr_max: float = field(default=15.0, metadata=rng(0.0, 2000.0))
     delay_s: float | None = field(default=None, metadata=rng(0.0, 1.0))
+    max_delay_s: float | None = field(default=None, metadata=rng(0.0, 1.0))
     loop_dt: float = field(default=0.01, metadata=rng(1e-3, 0.1))
     budget_ms: float = field(default=5.0, metadata=rng(1e-6, 1e4))
     compile: bool = True
@@ -123,11 +132,11 @@ class NmpcSettings:
         return params.pure_delay if self.delay_s is None else self.delay_s
 
     def n_pending(self, params: Model) -> int:
-        """Commands in flight: the delay in loop periods."""
-        n = round(self.delay(params) / self.loop_dt)
-        if abs(n * self.loop_dt - self.delay(params)) > 1e-6:
-            raise ValueError("NmpcSettings: the delay must be a multiple of loop_dt")
-        return int(n)
+        """Commands in flight: the largest delay in loop periods (rounded up)."""
+        top = self.delay(params) if self.max_delay_s is None else self.max_delay_s
+        if self.delay(params) > top + 1e-9:
+            raise ValueError("NmpcSettings: delay_s above max_delay_s")
+        return math.ceil(top / self.loop_dt - 1e-6)
 
 
 @dataclass(frozen=True)
@@ -140,6 +149,8 @@ class Grid:
     n_controls: int
     first_horizon_node: int
     control_starts: tuple[float, ...]  # start times of the control steps, from t = D
+    loop_dt: float = 0.01
+    delay_sub: int = 1  # RK4 substeps per delay interval
 
     @property
     def n_nodes(self) -> int:
@@ -149,22 +160,45 @@ class Grid:
     def node_times(self) -> FloatArray:
         return np.concatenate(([0.0], np.cumsum(self.sub_h)))
 
+    def delay_intervals(self, delay: float) -> FloatArray:
+        """Lengths of the delay intervals for a pure delay `delay` (module docstring)."""
+        dt, n_max = self.loop_dt, self.n_pending
+        if not 0.0 <= delay <= n_max * dt + 1e-9:
+            raise ValueError(f"delay {delay} s outside 0..{n_max * dt:.3f} s")
+        n = min(math.floor(delay / dt + 1e-9), n_max)
+        out = np.zeros(n_max)
+        if n:
+            out[n_max - n:] = dt
+        if n < n_max:
+            out[n_max - n - 1] = max(delay - n * dt, 0.0)
+        return out
+
+    def node_times_for(self, delay: float) -> FloatArray:
+        """Node times with the delay part of length `delay`."""
+        d = np.repeat(self.delay_intervals(delay) / self.delay_sub, self.delay_sub)
+        h = np.concatenate((d, self.sub_h[self.first_horizon_node:]))
+        return np.concatenate(([0.0], np.cumsum(h)))
+
 
 def make_grid(settings: NmpcSettings, params: Model) -> Grid:
-    """Substeps of the delay intervals then of the control steps."""
+    """Substeps of the delay intervals (lengths for the configured delay) then of the
+    control steps."""
     n_pend = settings.n_pending(params)
-    intervals = [settings.loop_dt] * n_pend + list(settings.steps)
+    delay_sub = max(1, math.ceil(settings.loop_dt / settings.substep - 1e-9))
     sub_h: list[float] = []
     sub_input: list[int] = []
     first = 0
-    for k, h in enumerate(intervals):
+    for k, h in enumerate([settings.loop_dt] * n_pend + list(settings.steps)):
         if k == n_pend:
             first = len(sub_h)
-        n_sub = max(1, math.ceil(h / settings.substep - 1e-9))
+        n_sub = delay_sub if k < n_pend else max(1, math.ceil(h / settings.substep - 1e-9))
         sub_h += [h / n_sub] * n_sub
         sub_input += [k] * n_sub
     starts = tuple(float(t) for t in np.concatenate(([0.0], np.cumsum(settings.steps)[:-1])))
-    return Grid(tuple(sub_h), tuple(sub_input), n_pend, len(settings.steps), first, starts)
+    grid = Grid(tuple(sub_h), tuple(sub_input), n_pend, len(settings.steps), first, starts,
+                settings.loop_dt, delay_sub)
+    d = np.repeat(grid.delay_intervals(settings.delay(params)) / delay_sub, delay_sub)
+    return replace(grid, sub_h=tuple(float(x) for x in d) + grid.sub_h[first:])
 
 
 @dataclass(frozen=True)
@@ -172,8 +206,9 @@ class ParamLayout:
     """Slices of the packed parameter vector.
 
     p = [x0, preview (row-major), pending, T_req, u_prev, q_acc, q_terminal, r_du, r_u,
-    q_speed, speed_offset]:
-    the weights are parameters, so that one compiled function serves every tuning.
+    q_speed, speed_offset, delay interval lengths, motor lag]:
+    the weights, the delay and the lag are parameters, so that one compiled function
+    serves every tuning and every identified powertrain.
     """
 
     n_nodes: int
@@ -210,8 +245,16 @@ class ParamLayout:
         return self.torque_request + 7
 
     @property
+    def delay_h(self) -> slice:
+        return slice(self.torque_request + 8, self.torque_request + 8 + self.n_pending)
+
+    @property
+    def motor_lag(self) -> int:
+        return self.torque_request + 8 + self.n_pending
+
+    @property
     def size(self) -> int:
-        return self.torque_request + 8
+        return self.torque_request + 9 + self.n_pending
 
 
 @dataclass(frozen=True)
@@ -220,6 +263,7 @@ class _Quadricycle:
 
     p: ModelParams
     n_states: int = N_STATES
+    lag: Any = None  # the motor lag as a parameter (eq 27); None: p.motor_lag
 
     @property
     def pure_delay(self) -> float:
@@ -234,7 +278,10 @@ class _Quadricycle:
         return self.p.torque_max
 
     def derivative(self, x: Any, cmd: Any, w: Any, tan_beta: Any, torque_request: Any) -> Any:
-        return dynamics(x, cmd, w, tan_beta, self.p)
+        d = dynamics(x, cmd, w, tan_beta, self.p)
+        if self.lag is None:
+            return d
+        return ca.vertcat(d[:IX_TM], (cmd - x[IX_TM]) / self.lag)  # eq 27, lag a parameter
 
     def accel(self, x: Any, torque_request: Any) -> Any:
         return body_accel(x, self.p)
@@ -245,7 +292,7 @@ class _Quadricycle:
                 - drag(v, p)) / p.mass_equivalent  # eq 37
 
 
-def _rk4(x: Any, cmd: Any, road0: Any, road1: Any, h: float, model: PredictionModel,
+def _rk4(x: Any, cmd: Any, road0: Any, road1: Any, h: Any, model: PredictionModel,
          t_req: Any) -> Any:
     mid = 0.5 * (road0 + road1)
 
@@ -276,10 +323,13 @@ class Ocp:
 def build_ocp(settings: NmpcSettings, params: Model) -> Ocp:
     """Single-shooting residual of eq 34 as CasADi SX expressions."""
     grid = make_grid(settings, params)
-    model = _Quadricycle(params) if isinstance(params, ModelParams) else params
-    layout = ParamLayout(grid.n_nodes, grid.n_pending, model.n_states)
+    layout = ParamLayout(grid.n_nodes, grid.n_pending,
+                         N_STATES if isinstance(params, ModelParams) else params.n_states)
     u = ca.SX.sym("u", grid.n_controls)
     p = ca.SX.sym("p", layout.size)
+    model = (_Quadricycle(params, lag=p[layout.motor_lag]) if isinstance(params, ModelParams)
+             else params)
+    delay_h = p[layout.delay_h]
     x = p[layout.x0]
     road = ca.reshape(p[layout.preview], 8, grid.n_nodes)  # column k = node k (row-major rows)
     pending = p[layout.pending]
@@ -288,18 +338,22 @@ def build_ocp(settings: NmpcSettings, params: Model) -> Ocp:
     a_ref = model.reference(t_req, x[0])  # eq 37
     states = [x]
     for j, h in enumerate(grid.sub_h):
-        x = _rk4(x, inputs[grid.sub_input[j]], road[:, j], road[:, j + 1], h, model, t_req)
+        hj: Any = h
+        if j < grid.first_horizon_node:  # a delay interval: run-time length
+            hj = delay_h[grid.sub_input[j]] / grid.delay_sub
+        x = _rk4(x, inputs[grid.sub_input[j]], road[:, j], road[:, j + 1], hj, model, t_req)
         states.append(x)
     accel = [model.accel(s, t_req) for s in states]
     sq = ca.sqrt(p[layout.weights])  # q_acc, q_terminal, r_du, r_u, q_speed
     v_ref0 = states[0][0] + p[layout.speed_offset]
-    times = grid.node_times
+    t_delay = ca.sum1(delay_h) if grid.n_pending else 0.0
+    times = grid.node_times - grid.node_times[grid.first_horizon_node]
     res = []
     for j in range(grid.first_horizon_node, grid.n_nodes - 1):
         res.append(sq[0] * math.sqrt(grid.sub_h[j]) * (accel[j] - a_ref))
     for j in range(grid.first_horizon_node + 1, grid.n_nodes):
         res.append(sq[4] * math.sqrt(grid.sub_h[j - 1])
-                   * (states[j][0] - v_ref0 - a_ref * float(times[j])))
+                   * (states[j][0] - v_ref0 - a_ref * (t_delay + float(times[j]))))
     res.append(sq[1] * (accel[-1] - a_ref))
     du = u - ca.vertcat(p[layout.prev_correction], u[:-1])
     res.append(sq[2] * du)

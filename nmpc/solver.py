@@ -158,7 +158,10 @@ class RtiController:
         self._qp = _Buffered(qp)
         self._qp_step: Callable[[FloatArray, FloatArray, FloatArray, FloatArray],
                                 tuple[FloatArray, bool]] = self._solve_qp
-        self._times = o.grid.node_times
+        self._delay = s.delay(self.params)
+        self._delay_h = o.grid.delay_intervals(self._delay)
+        self._lag = float(getattr(self.params, "motor_lag", 1.0))
+        self._times = o.grid.node_times_for(self._delay)
         self._starts = np.array(o.grid.control_starts)
         self._weights = weight_vector(s)
         self._budget_ms = s.budget_ms
@@ -206,6 +209,25 @@ class RtiController:
         return self._times.copy()
 
     @property
+    def delay(self) -> float:
+        """The pure delay compensated now [s]."""
+        return self._delay
+
+    @property
+    def lag(self) -> float:
+        """The motor lag of the prediction model now [s] (eq 27)."""
+        return self._lag
+
+    def set_powertrain(self, delay: float, lag: float) -> None:
+        """Compensate another pure delay (up to the compiled maximum) and motor lag from
+        the next solve; the preview times change with the delay (`preview_times`)."""
+        if not lag > 0.0:
+            raise ValueError(f"motor lag must be positive, got {lag}")
+        self._delay_h = self.ocp.grid.delay_intervals(delay)
+        self._times = self.ocp.grid.node_times_for(delay)
+        self._delay, self._lag = float(delay), float(lag)
+
+    @property
     def preview_shape(self) -> tuple[int, int]:
         return (len(self._times), ROAD_ROWS)
 
@@ -240,6 +262,8 @@ class RtiController:
         out[lay.prev_correction] = prev_correction
         out[lay.weights] = self._weights
         out[lay.speed_offset] = speed_offset
+        out[lay.delay_h] = self._delay_h
+        out[lay.motor_lag] = self._lag
         if not np.isfinite(out).all():
             raise _Failure("nan_input")
 

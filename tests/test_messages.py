@@ -36,7 +36,8 @@ def test_required_messages_and_rates() -> None:
         assert rates[name] == 20
     protected = {s.name for s in table if s.protected}
     assert {"VCU_TorqueRequest", "INV_Feedback", "GW_TorqueCorrection"} <= protected
-    assert {s.name for s in table.sent_by("GW")} == {"GW_TorqueCorrection", "GW_Status"}
+    assert {s.name for s in table.sent_by("GW")} == {"GW_TorqueCorrection", "GW_Status",
+                                                   "GW_Ident"}
 
 
 def test_dbc_resolutions() -> None:

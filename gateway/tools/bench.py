@@ -1,4 +1,4 @@
-"""`quadgw bench solver|sim|latency [--json]`: the speed figures, measured on this host.
+"""`quadgw bench solver|sim|latency|identify [--json]`: speed figures, and the identification.
 
 - solver: the RTI step against a full ipopt solve of the same OCPs, on the states,
   previews and torque histories of a closed-loop zebra-bump run (nmpc.bench).
@@ -7,6 +7,8 @@
 - latency: the daemon in real time on the virtual bus against the real-time plant in a
   thread: time from the last input frame a cycle used to its torque frame on the bus,
   and the loop's deadline lateness.
+- identify: the powertrain identification on plants of known delay and lag
+  (`gateway.tools.bench_identify`).
 """
 
 from __future__ import annotations
@@ -171,8 +173,10 @@ def add_subparser(sub: Any) -> None:
         description="Measure on this host: `solver` (RTI step vs full ipopt on the states "
                     "of a closed-loop zebra-bump run), `sim` (real-time factor of the "
                     "lockstep run and of the plant alone), `latency` (last input frame "
-                    "to torque frame, and loop lateness, in real time on the virtual bus).")
-    p.add_argument("what", choices=("solver", "sim", "latency"))
+                    "to torque frame, and loop lateness, in real time on the virtual bus), "
+                    "`identify` (delay and lag identified from lockstep traces of plants "
+                    "with known figures).")
+    p.add_argument("what", choices=("solver", "sim", "latency", "identify"))
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--config", metavar="FILE", help="gateway configuration")
     p.add_argument("--duration", type=float, default=10.0,
@@ -191,6 +195,10 @@ def _run(args: argparse.Namespace) -> int:
         out = bench_solver(cfg, max_cases=args.max_cases)
     elif args.what == "sim":
         out = bench_sim(cfg)
+    elif args.what == "identify":
+        from gateway.tools.bench_identify import bench_identify
+
+        out = bench_identify(cfg)
     else:
         out = bench_latency(cfg, duration=args.duration)
     if args.json:
