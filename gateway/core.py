@@ -189,7 +189,11 @@ class GatewayCore:
             return
         new = tracker.observe(now, command, inv.decoded.values["TorqueActual"])
         if new is not None and isinstance(self.controller, AdaptiveController):
-            self.controller.set_powertrain(*new)
+            try:
+                self.controller.set_powertrain(*new)
+            except ValueError as exc:  # beyond what the controller was built for
+                self._rlog.warning("retime", "delay not changed", error=str(exc))
+                return
             self.sampler.node_times = self.controller.node_times
 
     def status_frame(self, now: float) -> can.Message:

@@ -114,7 +114,8 @@ _BUILT: dict[tuple[Any, ...], tuple[Ocp, ca.Function, ca.Function, ca.Function]]
 
 
 def _structure_key(s: NmpcSettings, p: ModelParams) -> tuple[Any, ...]:
-    return (s.steps, s.substep, s.delay(p), s.loop_dt, s.compile, s.cache_dir, p)
+    return (s.steps, s.substep, s.delay(p), s.n_pending(p), s.loop_dt, s.compile, s.cache_dir,
+            p)
 
 
 def _build(s: NmpcSettings, p: ModelParams, ocp: Ocp | None
@@ -189,16 +190,17 @@ class RtiController:
     def _warm_up_cases(self) -> list[tuple[FloatArray, FloatArray, FloatArray, float]]:
         """(x0, preview, pending, request): a flat road, a bump and a saturating step."""
         x0 = steady_state(8.0, 20.0, self.params)
-        t = self._times
+        t, node = np.unique(self._times, return_inverse=True)  # zero-length delay intervals
         roads = [np.zeros(self.preview_shape)]
         for height, shape in ((0.02, "bump"), (0.05, "step")):
             road = np.zeros(self.preview_shape)
             for j, lag in enumerate((0.0, 0.0, 0.1, 0.1)):  # front, then rear wheels
                 if shape == "bump":
-                    road[:, j] = height * np.exp(-((t - 0.1 - lag) / 0.03) ** 2)
+                    w = height * np.exp(-((t - 0.1 - lag) / 0.03) ** 2)
                 else:
-                    road[:, j] = np.where(t >= 0.05 + lag, height, 0.0)
-                road[:, 4 + j] = np.gradient(road[:, j], t) / 8.0  # tan(beta) at 8 m/s
+                    w = np.where(t >= 0.05 + lag, height, 0.0)
+                road[:, j] = w[node]
+                road[:, 4 + j] = (np.gradient(w, t) / 8.0)[node]  # tan(beta) at 8 m/s
             roads.append(road)
         pending = np.full(self.n_pending, 20.0)
         return [(x0, road, pending, 20.0) for road in roads]

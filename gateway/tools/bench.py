@@ -183,6 +183,10 @@ def add_subparser(sub: Any) -> None:
                    help="latency: seconds of real-time operation (default 10)")
     p.add_argument("--max-cases", type=int, default=400,
                    help="solver: closed-loop cases to time (default 400)")
+    p.add_argument("--online", action="store_true",
+                   help="identify: the online identification on a looped zebra-bump run "
+                        "of a 120 ms plant, against the NMPC with the right delay")
+    p.add_argument("--laps", type=int, default=4, help="identify --online: laps (default 4)")
     p.set_defaults(func=_run)
 
 
@@ -196,9 +200,9 @@ def _run(args: argparse.Namespace) -> int:
     elif args.what == "sim":
         out = bench_sim(cfg)
     elif args.what == "identify":
-        from gateway.tools.bench_identify import bench_identify
+        from gateway.tools.bench_identify import bench_identify, bench_online
 
-        out = bench_identify(cfg)
+        out = bench_online(cfg, laps=args.laps) if args.online else bench_identify(cfg)
     else:
         out = bench_latency(cfg, duration=args.duration)
     if args.json:

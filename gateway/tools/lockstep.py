@@ -6,6 +6,12 @@ with simulated time), the gateway reads them, runs one cycle and sends its frame
 the plant's inverter reads on its next step (one period of transport, as on the bus). The
 gateway's bus also receives its own frames, so it sees every frame in bus order for the
 trace (its own are not fed back to its store). Same seed, same trace, byte for byte.
+
+Laps (`laps` > 1): the scenario restarts from its beginning after `lap_gap_s` of silence
+(no frames, no gateway cycles: the gateway sees its inputs go stale and the vehicle
+reappear at the start, as with `quadgw plant --loop`), while the gateway keeps running;
+the plant's frames are stamped with the run's time (`LockstepResult.extra["laps"]` gives
+each lap's start and end).
 """
 
 from __future__ import annotations
@@ -54,7 +60,7 @@ def run_lockstep(cfg: GatewayConfig, scenario: Any, plant_params: Any, seed: int
                  progress: Callable[[float, float], None] | None = None,
                  hook: Callable[[float, GatewayCore, Any], FaultBit | None] | None = None,
                  tamper: Callable[[float, can.Message], can.Message | None] | None = None,
-                 ) -> LockstepResult:
+                 laps: int = 1, lap_gap_s: float = 0.5) -> LockstepResult:
     """Run `scenario` with the plant and the gateway in lockstep; return the run's data.
 
     `record` receives every frame in bus order (a trace writer); `hook(t, core, plant)` is
@@ -94,26 +100,43 @@ def run_lockstep(cfg: GatewayConfig, scenario: Any, plant_params: Any, seed: int
 
         gw_wall = 0.0
         t_start = time.perf_counter()
-        for k in range(1, n + 1):
-            t = round(k * period, 9)
-            plant.step_to(t)
-            w0 = time.perf_counter()
-            while (msg := gw_bus.recv(0)) is not None:
-                _keep(msg)
-                if msg.arbitration_id in own:
-                    continue
-                if tamper is not None and (msg := tamper(t, msg)) is None:
-                    continue
-                store.put(msg, t)
-            extra = hook(t, core, plant) if hook is not None else None
-            for out in core.cycle(t, extra or FaultBit.NONE):
-                gw_bus.send(out)
-            gw_wall += time.perf_counter() - w0
-            records.append(core.last)
-            if progress is not None and k % 100 == 0:
-                progress(t, end)
+        offset = 0.0
+        lap_spans: list[tuple[float, float]] = []
+        truths: list[Any] = []
+        t = 0.0
+        for lap in range(laps):
+            if lap:
+                truths.append(plant.truth)
+                plant.reset(seed)
+                offset = round(t + lap_gap_s, 9)
+            for k in range(1, n + 1):
+                t = round(offset + k * period, 9)
+                plant.step_to(round(t - offset, 9))
+                w0 = time.perf_counter()
+                while (msg := gw_bus.recv(0)) is not None:
+                    if offset and msg.arbitration_id not in own:
+                        msg.timestamp = round(msg.timestamp + offset, 9)
+                    _keep(msg)
+                    if msg.arbitration_id in own:
+                        continue
+                    if tamper is not None and (msg := tamper(t, msg)) is None:
+                        continue
+                    store.put(msg, t)
+                extra = hook(t, core, plant) if hook is not None else None
+                for out in core.cycle(t, extra or FaultBit.NONE):
+                    gw_bus.send(out)
+                gw_wall += time.perf_counter() - w0
+                records.append(core.last)
+                if progress is not None and k % 100 == 0:
+                    progress(t, end * laps)
+            lap_spans.append((offset, t))
         wall = time.perf_counter() - t_start
-        return LockstepResult(frames, records, plant.truth, core, n * period, wall, gw_wall)
+        truths.append(plant.truth)
+        result = LockstepResult(frames, records, plant.truth, core, n * period * laps, wall,
+                                gw_wall)
+        if laps > 1:
+            result.extra.update(laps=lap_spans, lap_truths=truths)
+        return result
     finally:
         for bus in (plant_bus, gw_bus):
             bus.shutdown()

@@ -44,7 +44,21 @@ def test_layout_is_contiguous() -> None:
     assert lay.x0 == slice(0, 22) and lay.preview == slice(22, 302)
     assert lay.pending == slice(302, 312)
     assert (lay.torque_request, lay.prev_correction) == (312, 313)
-    assert lay.weights == slice(314, 319) and lay.speed_offset == 319 and lay.size == 320
+    assert lay.weights == slice(314, 319) and lay.speed_offset == 319
+    assert lay.delay_h == slice(320, 330) and lay.motor_lag == 330 and lay.size == 331
+
+
+def test_delay_intervals_run_time() -> None:
+    g = make_grid(NmpcSettings(delay_s=0.1, max_delay_s=0.15), P)
+    assert g.n_pending == 15
+    np.testing.assert_allclose(g.delay_intervals(0.1), [0.0] * 5 + [0.01] * 10)
+    np.testing.assert_allclose(g.delay_intervals(0.125), [0.0] * 2 + [0.005] + [0.01] * 12)
+    np.testing.assert_allclose(g.delay_intervals(0.15), [0.01] * 15)
+    t = g.node_times_for(0.125)
+    assert t[15] == pytest.approx(0.125) and t[-1] == pytest.approx(0.125 + 0.24)
+    np.testing.assert_allclose(g.node_times, g.node_times_for(0.1))
+    with pytest.raises(ValueError):
+        g.delay_intervals(0.16)
 
 
 def test_shift_on_the_variable_grid() -> None:
@@ -68,7 +82,7 @@ def test_bounds_box_and_motor_limits() -> None:
 
 @pytest.mark.parametrize("bad", [{"steps": ()}, {"steps": (0.01, -0.05)}, {"substep": 0.0},
                                  {"iterations": 0}, {"qp_solver": "gurobi"},
-                                 {"delay_s": 0.105}, {"r_du": -1.0},
+                                 {"delay_s": 0.13, "max_delay_s": 0.1}, {"r_du": -1.0},
                                  {"q_acc": 0.0, "q_terminal": 0.0}, {"budget_ms": float("inf")}])
 def test_settings_validated(bad: dict[str, object]) -> None:
     with pytest.raises(ValueError):
