@@ -85,9 +85,9 @@ def bench_online(cfg: GatewayConfig, plant_delay_s: float = 0.12, laps: int = 4,
     against the NMPC on the nominal plant with its configured delay, and on this plant
     with the right delay configured (configured + the plant's change) and with the
     configured one (identification off). Reductions of rms_acc_error against passive."""
+    from gateway.tools import kpi
     from sim.params import load_params
     from sim.scenario import load_scenario
-    from gateway.tools import kpi
 
     scenario = load_scenario(scenario_name)
     base = load_params()
