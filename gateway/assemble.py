@@ -65,6 +65,8 @@ def make_tracker(cfg: GatewayConfig, period: float, ctrl: Controller
     if not ident.enabled:
         return None
     nmpc, model = cfg.controller.nmpc, cfg.controller.model
+    if not isinstance(ctrl, AdaptiveController):  # e.g. passive: estimate, never retime
+        ident = replace(ident, adapt=False)
     tracker = PowertrainTracker(ident, period, nmpc.delay(model), model.motor_lag,
                                 (cfg.safety.torque_min_nm, cfg.safety.torque_max_nm))
     if ident.adapt and isinstance(ctrl, AdaptiveController):
