@@ -16,6 +16,7 @@ import json
 import logging
 import math
 import os
+from collections import deque
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -24,6 +25,7 @@ from gateway.ident import Estimate, IdentSettings, OnlineIdentifier
 
 _LOG = logging.getLogger("quadgw.ident")
 STATE_VERSION = 1
+HISTORY = 1000  # estimates kept in memory (`history`), the newest
 IDENT_NONE, IDENT_LOW, IDENT_CONFIDENT = 0, 1, 2  # DBC GW_Ident.IdentState
 
 
@@ -100,7 +102,7 @@ class PowertrainTracker:
         self.delay_s = min(max(delay_s, settings.delay_min_s), settings.delay_max_s)
         self.lag_s = min(max(lag_s, settings.lag_min_s), settings.lag_max_s)
         self.restored: Learned | None = None
-        self.history: list[dict[str, float]] = []
+        self.history: deque[dict[str, float]] = deque(maxlen=HISTORY)
         if settings.state_file:
             self.restored = load_state(settings.state_file)
             if self.restored is not None:

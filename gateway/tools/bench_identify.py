@@ -113,7 +113,7 @@ def bench_online(cfg: GatewayConfig, plant_delay_s: float = 0.12, laps: int = 4,
     per_lap = [kpi.reduction_pct(p_var, _lap_kpis(run, span, on, scenario))[key]
                for span in run.extra["laps"]]
     tracker = run.core.tracker
-    history = tracker.history if tracker is not None else []
+    history = list(tracker.history) if tracker is not None else []
     from_second = per_lap[1:]
     return {"plant_delay_s": plant_delay_s, "laps": laps, "kpi": key,
             "reduction_pct_nominal_plant_configured_delay": red_nom,

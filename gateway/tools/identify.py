@@ -51,6 +51,10 @@ class Segment:
     u: FloatArray
     y: FloatArray
 
+    @property
+    def dt(self) -> float:
+        return float(self.t[1] - self.t[0])
+
 
 def _hold(t_src: FloatArray, v_src: FloatArray, t: FloatArray, default: float) -> FloatArray:
     idx = np.searchsorted(t_src, t, side="right") - 1
@@ -116,7 +120,7 @@ def identify_decoded(traces: list[DecodedTrace], cfg: GatewayConfig) -> Identifi
         for seg in segments(trace, limits):
             if len(seg.t) < 3:
                 continue
-            dt = float(seg.t[1] - seg.t[0])
+            dt = seg.dt
             for ev in find_events(seg.u, s, dt):
                 fit = fit_event(seg.t, seg.u, seg.y, ev, s, dt)
                 if fit is None:
@@ -125,7 +129,7 @@ def identify_decoded(traces: list[DecodedTrace], cfg: GatewayConfig) -> Identifi
                     found.append((seg, ev, fit))
     est = combine([f for _, _, f in found])
     if est is not None:  # the fit error of the combined figures over every event
-        err = [rmse_with(seg.u, seg.y, [ev], dt, est.delay_s, est.lag_s) ** 2
+        err = [rmse_with(seg.u, seg.y, [ev], seg.dt, est.delay_s, est.lag_s) ** 2
                * (ev.k1 - ev.k0 + 1) for seg, ev, _ in found]
         n = sum(ev.k1 - ev.k0 + 1 for _, ev, _ in found)
         est = Estimate(est.delay_s, est.lag_s, est.delay_ci_half, est.lag_ci_half,
@@ -174,7 +178,7 @@ def plot_events(res: Identified, path: str | Path, dpi: int = 110) -> None:
     axes = fig.subplots(n, 1, squeeze=False)[:, 0]
     for ax, (seg, ev, f) in zip(axes, res.events, strict=True):
         t = seg.t[ev.k0:ev.k1 + 1] - seg.t[ev.k0]
-        model = simulate(seg.u, float(seg.y[ev.k0]), ev.k0, ev.k1, res.dt, est.delay_s,
+        model = simulate(seg.u, float(seg.y[ev.k0]), ev.k0, ev.k1, seg.dt, est.delay_s,
                          est.lag_s)
         ax.step(t, seg.u[ev.k0:ev.k1 + 1], where="post", color="#555555", lw=1.0,
                 label="commanded (request + correction)")
