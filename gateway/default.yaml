@@ -89,6 +89,7 @@ identification:          # powertrain pure delay and lag from the car's own CAN 
   min_lag_s: 0.01         # search range of the lag
   max_lag_s: 1.0
   max_rmse_ratio: 0.1     # an event whose fit error exceeds this share of its step is rejected
+  max_window_s: 3.0       # a longer stretch of changes is fitted in windows of this length
 
 logging:
   level: info             # debug, info, warning, error

@@ -75,6 +75,7 @@ class IdentSettings:
     min_lag_s: float = field(default=0.01, metadata=rng(0.001, 5.0))
     max_lag_s: float = field(default=1.0, metadata=rng(0.001, 5.0))
     max_rmse_ratio: float = field(default=0.1, metadata=rng(0.0, 10.0))
+    max_window_s: float = field(default=3.0, metadata=rng(0.5, 30.0))
 
 
 @dataclass(frozen=True)
@@ -156,23 +157,31 @@ def find_events(u: FloatArray, settings: IdentSettings, dt: float, k_min: int = 
     d[span:] = np.abs(u[span:] - u[:-span])
     marks = np.flatnonzero(d > s.change_nm)
     pre, post = round(s.pre_s / dt), round(s.post_s / dt)
+    longest = round(s.max_window_s / dt)
     events: list[Event] = []
     start = last = -1
     for m in [*list(marks), None]:
-        if m is not None and start >= 0 and m - span - pre <= last + post:
+        if (m is not None and start >= 0 and m - span - pre <= last + post
+                and m - start < longest):
             last = int(m)
             continue
-        if start >= 0:
+        if start >= 0:  # close the group: to `post` after its last change, or the end
             k0 = max(start - span - pre, k_min, n_delay)
-            k1 = last + post
-            if k1 < len(u) and k1 - k0 > post // 2:
-                seg = u[max(k0 - n_delay, 0):k1 + 1]
-                step = float(seg.max() - seg.min())
-                if step >= s.min_step_nm:
-                    events.append(Event(k0, k1, step))
+            k1 = min(last + post, len(u) - 1)
+            if k1 - start >= post and k1 - k0 > post // 2:
+                event = _event(u, k0, k1, n_delay, s)
+                if event is not None:
+                    events.append(event)
         if m is not None:
             start = last = int(m)
     return events
+
+
+def _event(u: FloatArray, k0: int, k1: int, n_delay: int, s: IdentSettings) -> Event | None:
+    """The window [k0, k1] as an event, or None if its command moves too little."""
+    seg = u[max(k0 - n_delay, 0):k1 + 1]
+    step = float(seg.max() - seg.min())
+    return Event(k0, k1, step) if step >= s.min_step_nm else None
 
 
 def _residual_sd(r: FloatArray, jac: FloatArray) -> FloatArray:
@@ -278,16 +287,18 @@ def rmse_with(u: FloatArray, y: FloatArray, events: list[Event], dt: float, dela
 
 
 class OnlineIdentifier:
-    """The estimator on live cycles: a rolling buffer, an event fitted once it has ended.
+    """The estimator on live cycles: a rolling buffer, an event fitted once it has ended
+    (`post_s` without a change) or has lasted `max_window_s`.
 
     `add(t, u, y)` takes one cycle's total command and measured torque and returns a new
     `Estimate` when an event has just been fitted (else None); `gap()` drops the buffer
     (missing or stale inputs). At most one event fit per call.
     """
 
-    def __init__(self, settings: IdentSettings, dt: float, buffer_s: float = 4.0) -> None:
+    def __init__(self, settings: IdentSettings, dt: float) -> None:
         self.s, self.dt = settings, dt
-        size = round(buffer_s / dt)
+        size = round((settings.max_window_s + settings.max_delay_s + settings.pre_s
+                      + settings.change_span_s) / dt) + 10  # the longest window and its past
         self._t: deque[float] = deque(maxlen=size)
         self._u: deque[float] = deque(maxlen=size)
         self._y: deque[float] = deque(maxlen=size)
@@ -296,6 +307,7 @@ class OnlineIdentifier:
         self.rejected = 0
         self._span = max(1, round(settings.change_span_s / dt))
         self._post = round(settings.post_s / dt)
+        self._longest = round(settings.max_window_s / dt)
         self._since_change = -1  # samples since the last change (-1: no open event)
         self._open_age = 0
 
@@ -322,21 +334,23 @@ class OnlineIdentifier:
             self._since_change += 1
         if self._since_change >= 0:
             self._open_age += 1
-        if self._since_change < self._post:
+        if self._since_change < self._post and self._open_age < self._longest:
             return None
         self._since_change = -1
         return self._fit_last(self._open_age)
 
     def _fit_last(self, age: int) -> Estimate | None:
+        """Fit the window from `age` samples (plus the change span and `pre_s`) back."""
         t, u, y = (np.fromiter(q, dtype=float) for q in (self._t, self._u, self._y))
-        k_min = max(len(u) - 1 - age - self._span - round(self.s.pre_s / self.dt), 0)
-        events = [e for e in find_events(u, self.s, self.dt, k_min) if e.k1 == len(u) - 1]
-        if not events:
+        n_delay = math.ceil(self.s.max_delay_s / self.dt) + 1
+        k0 = max(len(u) - 1 - age - self._span - round(self.s.pre_s / self.dt), n_delay)
+        event = _event(u, k0, len(u) - 1, n_delay, self.s) if len(u) - 1 - k0 > 2 else None
+        if event is None:
             self.rejected += 1
             return None
         start = ((self.estimate.delay_s, self.estimate.lag_s) if self.estimate is not None
                  else None)
-        fit = fit_event(t, u, y, events[-1], self.s, self.dt, start)
+        fit = fit_event(t, u, y, event, self.s, self.dt, start)
         if fit is None:
             self.rejected += 1
             return None

@@ -115,3 +115,18 @@ def test_combine_widens_to_the_spread() -> None:
     assert est.delay_s == pytest.approx(0.10, abs=2e-3)
     assert est.delay_ci_half > 0.005  # the events disagree by 20 ms
     assert combine([]) is None
+
+
+def test_continuous_excitation_is_cut_into_windows() -> None:
+    n = 650
+    t = np.arange(n) * DT
+    u = np.where(t < 0.5, 20.0, 20.0 + 5.0 * np.sign(np.sin(2 * np.pi * 1.5 * (t - 0.5))))
+    y = np.round(_plant(u, 0.11, 0.15), 2)
+    events = find_events(u, S, DT)
+    assert len(events) == 2 and events[-1].k1 == n - 1  # the last one ends with the trace
+    assert all((e.k1 - e.k0) * DT <= S.max_window_s + S.post_s + 0.1 for e in events)
+    est, _, _ = identify(t, u, y, S, DT)
+    assert est is not None and est.delay_s == pytest.approx(0.11, abs=5e-4)
+    on = OnlineIdentifier(S, DT)
+    got = [e for k in range(n) if (e := on.add(float(t[k]), float(u[k]), float(y[k])))]
+    assert got and got[0].delay_s == pytest.approx(0.11, abs=5e-4)
