@@ -332,12 +332,13 @@ class OnlineIdentifier:
             self._since_change = 0
         elif self._since_change >= 0:
             self._since_change += 1
-        if self._since_change >= 0:
-            self._open_age += 1
+        if self._since_change < 0:
+            return None
+        self._open_age += 1
         if self._since_change < self._post and self._open_age < self._longest:
             return None
-        self._since_change = -1
-        return self._fit_last(self._open_age)
+        age, self._since_change, self._open_age = self._open_age, -1, 0
+        return self._fit_last(age)
 
     def _fit_last(self, age: int) -> Estimate | None:
         """Fit the window from `age` samples (plus the change span and `pre_s`) back."""

@@ -129,4 +129,6 @@ def test_continuous_excitation_is_cut_into_windows() -> None:
     assert est is not None and est.delay_s == pytest.approx(0.11, abs=5e-4)
     on = OnlineIdentifier(S, DT)
     got = [e for k in range(n) if (e := on.add(float(t[k]), float(u[k]), float(y[k])))]
-    assert got and got[0].delay_s == pytest.approx(0.11, abs=5e-4)
+    assert 1 <= len(got) <= 2  # one fit per 3 s window, not one per cycle
+    assert got[-1].delay_s == pytest.approx(0.11, abs=5e-4)
+    assert len(on.fits) == got[-1].events == len(got)
