@@ -70,5 +70,8 @@ def make_tracker(cfg: GatewayConfig, period: float, ctrl: Controller
     tracker = PowertrainTracker(ident, period, nmpc.delay(model), model.motor_lag,
                                 (cfg.safety.torque_min_nm, cfg.safety.torque_max_nm))
     if ident.adapt and isinstance(ctrl, AdaptiveController):
-        ctrl.set_powertrain(tracker.delay_s, tracker.lag_s)
+        try:
+            ctrl.set_powertrain(tracker.delay_s, tracker.lag_s)
+        except ValueError:  # a controller built for less: it keeps its own figures
+            tracker.delay_s, tracker.lag_s = nmpc.delay(model), model.motor_lag
     return tracker

@@ -187,7 +187,12 @@ class GatewayCore:
                                and self.store.fresh("VCU_TorqueRequest", now)):
             tracker.gap()
             return
-        new = tracker.observe(now, command, inv.decoded.values["TorqueActual"])
+        try:
+            new = tracker.observe(now, command, inv.decoded.values["TorqueActual"])
+        except Exception as exc:  # identification must never take the loop down
+            tracker.gap()
+            self._rlog.warning("ident", "identification failed", error=repr(exc))
+            return
         if new is not None and isinstance(self.controller, AdaptiveController):
             try:
                 self.controller.set_powertrain(*new)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
@@ -44,3 +45,26 @@ def test_identification_off_sends_no_gw_ident() -> None:
     cfg = GatewayConfig()
     cfg = replace(cfg, controller=replace(cfg.controller, kind="passive"))
     assert _ident_frames(cfg, 0.1) == []
+
+
+def test_start_up_from_the_state_file(tmp_path: Path) -> None:
+    from gateway.assemble import build_core
+    from gateway.common.codec import RxChecker
+    from gateway.controller import NmpcController
+    from gateway.powertrain import Learned, save_state
+    from gateway.store import LatestValueStore
+
+    state = tmp_path / "ident.json"
+    save_state(state, Learned(0.12, 0.17, 1e-4, 1e-4, 4, 0.15, 0.17))
+    cfg = GatewayConfig()
+    cfg = replace(cfg, identification=replace(cfg.identification, enabled=True,
+                                              state_file=str(state)))
+    codec = Codec()
+    core = build_core(cfg, codec, LatestValueStore(RxChecker(codec)),
+                      load_scenario("zebra-bump").route)
+    ctrl = core.controller
+    assert isinstance(ctrl, NmpcController)
+    assert ctrl.delay_s == pytest.approx(0.15) and ctrl.lag_s == pytest.approx(0.17)
+    assert ctrl.solver.n_pending == 20  # compiled for delays up to delay_max_s
+    assert core.sampler.node_times[20] == pytest.approx(0.15)
+    assert core.tracker is not None and core.tracker.frame_values()["CompensatedDelay"] == 0.15
