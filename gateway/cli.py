@@ -37,6 +37,8 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("survey", "gateway.tools.survey",
      "build the route map from recorded passive laps (path and road heights)"),
     ("log", "gateway.tools.logcmd", "record every CAN frame of a channel to a trace file"),
+    ("identify", "gateway.tools.identify",
+     "powertrain pure delay and lag from the torque traffic of CAN traces"),
     ("bench", "gateway.tools.bench", "speed figures: solver, sim, latency"),
     ("tune", "gateway.tools.tune",
      "brute-force NMPC weight tuning (paper eq 49) in parallel or on Dask"),

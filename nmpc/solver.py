@@ -114,7 +114,8 @@ _BUILT: dict[tuple[Any, ...], tuple[Ocp, ca.Function, ca.Function, ca.Function]]
 
 
 def _structure_key(s: NmpcSettings, p: ModelParams) -> tuple[Any, ...]:
-    return (s.steps, s.substep, s.delay(p), s.loop_dt, s.compile, s.cache_dir, p)
+    return (s.steps, s.substep, s.delay(p), s.n_pending(p), s.loop_dt, s.compile, s.cache_dir,
+            p)
 
 
 def _build(s: NmpcSettings, p: ModelParams, ocp: Ocp | None
@@ -158,7 +159,10 @@ class RtiController:
         self._qp = _Buffered(qp)
         self._qp_step: Callable[[FloatArray, FloatArray, FloatArray, FloatArray],
                                 tuple[FloatArray, bool]] = self._solve_qp
-        self._times = o.grid.node_times
+        self._delay = s.delay(self.params)
+        self._delay_h = o.grid.delay_intervals(self._delay)
+        self._lag = float(getattr(self.params, "motor_lag", 1.0))
+        self._times = o.grid.node_times_for(self._delay)
         self._starts = np.array(o.grid.control_starts)
         self._weights = weight_vector(s)
         self._budget_ms = s.budget_ms
@@ -186,16 +190,17 @@ class RtiController:
     def _warm_up_cases(self) -> list[tuple[FloatArray, FloatArray, FloatArray, float]]:
         """(x0, preview, pending, request): a flat road, a bump and a saturating step."""
         x0 = steady_state(8.0, 20.0, self.params)
-        t = self._times
+        t, node = np.unique(self._times, return_inverse=True)  # zero-length delay intervals
         roads = [np.zeros(self.preview_shape)]
         for height, shape in ((0.02, "bump"), (0.05, "step")):
             road = np.zeros(self.preview_shape)
             for j, lag in enumerate((0.0, 0.0, 0.1, 0.1)):  # front, then rear wheels
                 if shape == "bump":
-                    road[:, j] = height * np.exp(-((t - 0.1 - lag) / 0.03) ** 2)
+                    w = height * np.exp(-((t - 0.1 - lag) / 0.03) ** 2)
                 else:
-                    road[:, j] = np.where(t >= 0.05 + lag, height, 0.0)
-                road[:, 4 + j] = np.gradient(road[:, j], t) / 8.0  # tan(beta) at 8 m/s
+                    w = np.where(t >= 0.05 + lag, height, 0.0)
+                road[:, j] = w[node]
+                road[:, 4 + j] = (np.gradient(w, t) / 8.0)[node]  # tan(beta) at 8 m/s
             roads.append(road)
         pending = np.full(self.n_pending, 20.0)
         return [(x0, road, pending, 20.0) for road in roads]
@@ -204,6 +209,25 @@ class RtiController:
     def preview_times(self) -> FloatArray:
         """Times [s] from now of the preview rows (every integration node)."""
         return self._times.copy()
+
+    @property
+    def delay(self) -> float:
+        """The pure delay compensated now [s]."""
+        return self._delay
+
+    @property
+    def lag(self) -> float:
+        """The motor lag of the prediction model now [s] (eq 27)."""
+        return self._lag
+
+    def set_powertrain(self, delay: float, lag: float) -> None:
+        """Compensate another pure delay (up to the compiled maximum) and motor lag from
+        the next solve; the preview times change with the delay (`preview_times`)."""
+        if not lag > 0.0:
+            raise ValueError(f"motor lag must be positive, got {lag}")
+        self._delay_h = self.ocp.grid.delay_intervals(delay)
+        self._times = self.ocp.grid.node_times_for(delay)
+        self._delay, self._lag = float(delay), float(lag)
 
     @property
     def preview_shape(self) -> tuple[int, int]:
@@ -240,6 +264,8 @@ class RtiController:
         out[lay.prev_correction] = prev_correction
         out[lay.weights] = self._weights
         out[lay.speed_offset] = speed_offset
+        out[lay.delay_h] = self._delay_h
+        out[lay.motor_lag] = self._lag
         if not np.isfinite(out).all():
             raise _Failure("nan_input")
 

@@ -1,4 +1,4 @@
-"""`quadgw bench solver|sim|latency [--json]`: the speed figures, measured on this host.
+"""`quadgw bench solver|sim|latency|identify [--json]`: speed figures, and the identification.
 
 - solver: the RTI step against a full ipopt solve of the same OCPs, on the states,
   previews and torque histories of a closed-loop zebra-bump run (nmpc.bench).
@@ -15,6 +15,8 @@
   new input to answer: it is counted in `stale_cycles`, not in `latency`. `--hog N` runs N
   CPU-bound processes throughout and measures the daemon with its real-time settings on
   (`latency`) and off (`latency_no_rt`).
+- identify: the powertrain identification on plants of known delay and lag
+  (`gateway.tools.bench_identify`).
 """
 
 from __future__ import annotations
@@ -312,8 +314,9 @@ def add_subparser(sub: Any) -> None:
                     "beside a bare python-can echo; --hog N: beside N CPU-bound processes, "
                     "real-time settings on and off), `survey` (route maps surveyed from "
                     "passive laps against the true roads, and the NMPC's reduction kept "
-                    "with a surveyed map).")
-    p.add_argument("what", choices=("solver", "sim", "latency", "survey"))
+                    "with a surveyed map), `identify` (delay and lag identified from "
+                    "lockstep traces of plants with known figures).")
+    p.add_argument("what", choices=("solver", "sim", "latency", "survey", "identify"))
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--config", metavar="FILE", help="gateway configuration")
     p.add_argument("--duration", type=float, default=10.0,
@@ -323,6 +326,10 @@ def add_subparser(sub: Any) -> None:
                         "settings on and off")
     p.add_argument("--max-cases", type=int, default=400,
                    help="solver: closed-loop cases to time (default 400)")
+    p.add_argument("--online", action="store_true",
+                   help="identify: the online identification on a looped zebra-bump run "
+                        "of a 120 ms plant, against the NMPC with the right delay")
+    p.add_argument("--laps", type=int, default=4, help="identify --online: laps (default 4)")
     p.set_defaults(func=_run)
 
 
@@ -339,6 +346,10 @@ def _run(args: argparse.Namespace) -> int:
         from gateway.tools.survey_bench import bench_survey
 
         out = bench_survey(cfg)
+    elif args.what == "identify":
+        from gateway.tools.bench_identify import bench_identify, bench_online
+
+        out = bench_online(cfg, laps=args.laps) if args.online else bench_identify(cfg)
     else:
         if args.hog < 0 or args.duration <= 1.0:
             print("quadgw bench: --hog needs N >= 0 and --duration more than 1 s",
