@@ -73,13 +73,17 @@ def progress(text: str, command: str = "demo") -> None:
     print(f"{command}: {text}", file=sys.stderr, flush=True)
 
 
+DEFAULT_SCENARIO = "zebra-bump-late-enable"  # passive and NMPC enter the bump at one speed
+
+
 def add_run_arguments(p: Any, out_default: str) -> None:
     """The options shared by the lockstep experiment commands (demo, bound)."""
     from sim.scenario import list_scenarios
 
-    p.add_argument("--scenario", default="zebra-bump", metavar="NAME",
+    p.add_argument("--scenario", default=DEFAULT_SCENARIO, metavar="NAME",
                    help="scenario: " + ", ".join(list_scenarios())
-                        + ", or a YAML file (default: zebra-bump)")
+                        + f", or a YAML file (default: {DEFAULT_SCENARIO}, in which the "
+                          "passive and the controlled car enter the bump at the same speed)")
     p.add_argument("--config", metavar="FILE", help="gateway configuration (default: packaged)")
     p.add_argument("--plant-params", metavar="FILE",
                    help="plant parameter file; keys it does not name keep the packaged "
