@@ -51,15 +51,17 @@ def test_demo_table_columns_align() -> None:
 
     k = {key: 1.234 * (i + 1) for i, key in enumerate(kpi.KPI_KEYS)}
     red = {key: 35.6 for key in kpi.KPI_KEYS}
-    rep = {"scenario": "zebra-bump", "passive": k, "nmpc": k, "bound": k,
-           "reduction_pct": {"nmpc": red, "bound": red},
-           "of_bound_pct": {key: math.nan if i == 0 else 100.0
-                            for i, key in enumerate(kpi.KPI_KEYS)},
+    share = {key: math.nan if i == 0 else 100.0 for i, key in enumerate(kpi.KPI_KEYS)}
+    rep = {"scenario": "zebra-bump", "passive": k, "nmpc": k, "bound": k, "bound_gateway": k,
+           "reduction_pct": {"nmpc": red, "bound": red, "bound_gateway": red},
+           "of_bound_pct": share, "of_bound_gateway_pct": share,
+           "entry_speed_kmh": {"passive": 31.4, "nmpc": 31.4},
            "realtime_factor": 4.0, "traces": [], "plot": "demo.png"}
     rows = _table(rep).splitlines()[1:2 + len(kpi.KPI_KEYS)]
     assert len({len(r) for r in rows}) == 1, rows  # every row as wide as the header
     head = rows[0]
-    for name in ("passive", "nmpc", "bound", "NMPC red.", "bound red.", "of bound"):
+    for name in ("passive", "nmpc", "bound", "gw bound", "NMPC red.", "bound red.",
+                 "gw bound red.", "NMPC of it"):
         end = head.index(name) + len(name)
         # every value ends where its column's title ends (a value's '%' one further)
         assert all(r[end - 1] != " " for r in rows[1:]), name

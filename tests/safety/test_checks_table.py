@@ -34,11 +34,12 @@ def test_protected_messages() -> None:
 
 def test_sent_and_received_by() -> None:
     table = CODEC.table
-    assert [s.name for s in table.sent_by("GW")] == ["GW_TorqueCorrection", "GW_Status"]
+    assert [s.name for s in table.sent_by("GW")] == ["GW_TorqueCorrection", "GW_Status",
+                                                     "GW_Ident"]
     received = table.received_by("GW")
     assert [s.frame_id for s in received] == sorted(s.frame_id for s in received)
     assert {s.name for s in received} == {m.name for m in DB.messages} - {
-        "GW_TorqueCorrection", "GW_Status"}
+        "GW_TorqueCorrection", "GW_Status", "GW_Ident"}
     assert table.sent_by("NOBODY") == ()
 
 
