@@ -29,7 +29,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -42,6 +42,11 @@ from gateway.tools import kpi
 from gateway.tools.analyze import SIG_TORQUE_REQ, TraceResult, analyze_trace, decode_frames
 from gateway.tools.bound_model import FloatArray, Problem, Shooting
 from gateway.tools.lockstep import run_lockstep
+
+if TYPE_CHECKING:
+    from sim.params import PlantParams
+    from sim.scenario import Scenario
+
 
 LEAD_S = 1.0  # the optimised interval starts at most this long before the KPI window
 ENTRY_TOL_KMH = 0.2  # measured entry speed held within this of the passive run's
@@ -153,7 +158,7 @@ def cache_dir() -> Path:
     return default_cache_dir().parent / "bound"
 
 
-def cache_key(cfg: GatewayConfig, scenario: Any, params: Any, seed: int,
+def cache_key(cfg: GatewayConfig, scenario: Scenario, params: PlantParams, seed: int,
               nmpc_corrections: Sequence[float] | None) -> str:
     """Hash of everything a bound depends on: scenario, plant, configuration, code."""
     h = hashlib.sha256()
@@ -202,7 +207,7 @@ class _Setup:
     request: float
 
 
-def build_problem(cfg: GatewayConfig, scenario: Any, params: Any, passive: Any,
+def build_problem(cfg: GatewayConfig, scenario: Scenario, params: PlantParams, passive: Any,
                   lead_s: float = LEAD_S) -> _Setup:
     """The rollout's data from the passive run (a DemoRun): start state, window, limits.
 
@@ -255,7 +260,7 @@ def build_problem(cfg: GatewayConfig, scenario: Any, params: Any, passive: Any,
     return _Setup(prob, k0, lo, hi, float(request[-1]))
 
 
-def _replay(label: str, cfg: GatewayConfig, scenario: Any, params: Any, seed: int,
+def _replay(label: str, cfg: GatewayConfig, scenario: Scenario, params: PlantParams, seed: int,
             schedule: Schedule, out: Path | None, codec: Any = None) -> tuple[Any, TraceResult]:
     """One lockstep run of `schedule`: (DemoRun or LockstepResult, analysis)."""
     from gateway.tools.runs import run_and_analyze, scenario_event, vehicle_constants
@@ -290,7 +295,7 @@ def _outcome(res: TraceResult, full: FloatArray, v_ref: float, source: str,
         u=[float(x) for x in full])
 
 
-def compute_bounds(cfg: GatewayConfig, scenario: Any, plant_params: Any, seed: int = 0,
+def compute_bounds(cfg: GatewayConfig, scenario: Scenario, plant_params: PlantParams, seed: int = 0,
                    nmpc_corrections: Sequence[float] | None = None, cache: bool = True,
                    progress: Progress | None = None, out: Path | None = None,
                    passive: Any = None, nmpc: Any = None) -> Bounds:
@@ -348,7 +353,8 @@ def _load(path: Path, key: str) -> Bounds | None:
         return None
 
 
-def _plain_run(label: str, cfg: GatewayConfig, scenario: Any, params: Any, seed: int) -> Any:
+def _plain_run(label: str, cfg: GatewayConfig, scenario: Scenario, params: PlantParams,
+               seed: int) -> Any:
     """A lockstep run analysed, no trace written (a DemoRun)."""
     from gateway.tools.runs import DemoRun, scenario_event, vehicle_constants
 
@@ -358,7 +364,7 @@ def _plain_run(label: str, cfg: GatewayConfig, scenario: Any, params: Any, seed:
     return DemoRun(label, lock, Path(f"{label}.log"), res)
 
 
-def _compute(cfg: GatewayConfig, scenario: Any, params: Any, seed: int,
+def _compute(cfg: GatewayConfig, scenario: Scenario, params: PlantParams, seed: int,
              nmpc_corr: Sequence[float] | None, say: Progress, out: Path | None,
              passive: Any, nmpc: Any, key: str) -> Bounds:
     from sim.road import EffectiveRoad

@@ -20,7 +20,7 @@ import itertools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
@@ -30,6 +30,11 @@ from gateway.config import GatewayConfig
 from gateway.core import Controller, CycleRecord, GatewayCore
 from gateway.safety import FaultBit
 from gateway.store import LatestValueStore
+
+if TYPE_CHECKING:
+    from sim.params import PlantParams
+    from sim.scenario import Scenario
+
 
 _CHANNELS = itertools.count()
 LOCKSTEP_BUDGET_MS = 1e4
@@ -54,7 +59,7 @@ class LockstepResult:
         return self.sim_s / self.wall_s if self.wall_s > 0 else float("inf")
 
 
-def run_lockstep(cfg: GatewayConfig, scenario: Any, plant_params: Any, seed: int = 0,
+def run_lockstep(cfg: GatewayConfig, scenario: Scenario, plant_params: PlantParams, seed: int = 0,
                  controller: Controller | None = None, duration: float | None = None,
                  record: Callable[[can.Message], object] | None = None,
                  progress: Callable[[float, float], None] | None = None,

@@ -19,7 +19,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -28,6 +28,11 @@ from gateway.config import GatewayConfig
 from gateway.tools import kpi
 from gateway.tools import runner as study
 from gateway.tools.runner import RunOutcome
+
+if TYPE_CHECKING:
+    from sim.params import PlantParams
+    from sim.scenario import Scenario
+
 
 HARM_PCT = 1.0  # a KPI this much worse than passive marks the cell harmed
 JUDGED = ("rms_acc_error", "vdv")
@@ -210,7 +215,7 @@ def _cell(value: Any, src: str, i: int) -> Cell:
     return Cell(str(value["scenario"]), str(value["plant"]), str(value.get("set", "held-out")))
 
 
-def bump_scenario(b: BumpSpec) -> Any:
+def bump_scenario(b: BumpSpec) -> Scenario:
     """A generated scenario: full torque to the target speed from rest, the torque released
     to -1.5 N m, the comfort function on once the release has settled, then the bump; the
     KPI window as in zebra-bump-late-enable (equal entry speed for passive and NMPC)."""
@@ -250,14 +255,14 @@ class RobustSetup:
     """What every cell's run shares (pickled to the workers)."""
 
     cfg: GatewayConfig
-    plant: Any
+    plant: PlantParams
     matrix: Matrix
     seed: int = 0
     with_bound: bool = False
     passive_cache: Mapping[tuple[str, str], RunOutcome] = field(default_factory=dict)
 
 
-def cell_inputs(setup: RobustSetup, cell: Cell) -> tuple[Any, Any]:
+def cell_inputs(setup: RobustSetup, cell: Cell) -> tuple[PlantParams, Scenario]:
     """(plant parameters, scenario) of a cell."""
     from gateway.tools.sweep import with_plant_value
 
@@ -291,7 +296,7 @@ def evaluate_cell(setup: RobustSetup, cell: Cell) -> CellResult:
                       else None)
 
 
-def _bound(setup: RobustSetup, scen: Any, plant: Any) -> dict[str, float] | None:
+def _bound(setup: RobustSetup, scen: Scenario, plant: PlantParams) -> dict[str, float] | None:
     """The cell's physical bound's KPIs (None where the scenario has none, e.g. tip-in)."""
     from gateway.tools.bound import BoundError, compute_bounds
 

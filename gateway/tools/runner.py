@@ -23,7 +23,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from multiprocessing import get_context
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
@@ -32,6 +32,11 @@ from gateway.common.schema import ConfigError
 from gateway.config import GatewayConfig
 from gateway.controller import NmpcController
 from nmpc.ocp import NmpcSettings
+
+if TYPE_CHECKING:
+    from sim.params import PlantParams
+    from sim.scenario import Scenario
+
 
 S = TypeVar("S")
 U = TypeVar("U")
@@ -150,14 +155,14 @@ def codec() -> Codec:
 
 
 @lru_cache(maxsize=32)
-def scenario(ref: str) -> Any:
+def scenario(ref: str) -> Scenario:
     """A scenario by name or path, loaded once per process (scenarios are immutable)."""
     from sim.scenario import load_scenario
 
     return load_scenario(ref)
 
 
-def closed_loop(cfg: GatewayConfig, scen: Any, plant: Any, seed: int) -> RunOutcome:
+def closed_loop(cfg: GatewayConfig, scen: Scenario, plant: PlantParams, seed: int) -> RunOutcome:
     """One lockstep run (passive or NMPC as `cfg` says), analysed like `quadgw demo`.
 
     Same parts as `gateway.tools.demo.run_and_analyze`, without a trace file on disk and

@@ -7,7 +7,7 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gateway.common.codec import Codec
 from gateway.config import GatewayConfig
@@ -15,6 +15,11 @@ from gateway.tools import kpi
 from gateway.tools.analyze import TraceResult, analyze_trace, decode_frames
 from gateway.tools.lockstep import LockstepResult, run_lockstep
 from gateway.trace import TraceRecorder
+
+if TYPE_CHECKING:
+    from sim.params import PlantParams
+    from sim.scenario import Scenario
+
 
 
 @dataclass
@@ -27,7 +32,7 @@ class DemoRun:
     result: TraceResult
 
 
-def scenario_event(scenario: Any, cfg: GatewayConfig) -> kpi.RoadEvent:
+def scenario_event(scenario: Scenario, cfg: GatewayConfig) -> kpi.RoadEvent:
     """The road event in travelled distance of the front axle from the run's start."""
     road = scenario.spec.road
     a = cfg.controller.model.cg_to_front
@@ -50,7 +55,7 @@ def vehicle_constants(cfg: GatewayConfig) -> kpi.VehicleConstants:
         cda=m.cda, f0=m.roll_f0, f2=m.roll_f2, g=m.gravity, wheelbase=m.wheelbase)
 
 
-def run_and_analyze(label: str, cfg: GatewayConfig, scenario: Any, plant_params: Any,
+def run_and_analyze(label: str, cfg: GatewayConfig, scenario: Scenario, plant_params: PlantParams,
                     seed: int, out_dir: Path, controller: Any = None,
                     codec: Codec | None = None, hook: Any = None) -> DemoRun:
     """One lockstep run written to `out_dir/<label>.log` and analysed."""

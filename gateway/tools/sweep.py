@@ -23,13 +23,18 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gateway.common.schema import ConfigError
 from gateway.config import GatewayConfig
 from gateway.tools import kpi
 from gateway.tools import runner as study
 from gateway.tools.runner import RunOutcome
+
+if TYPE_CHECKING:
+    from sim.params import PlantParams
+    from sim.scenario import Scenario
+
 
 SPEED = "speed"
 
@@ -68,7 +73,7 @@ class SweepSetup:
     """What every unit shares (pickled to the workers)."""
 
     cfg: GatewayConfig
-    plant: Any
+    plant: PlantParams
     scenario: str = "zebra-bump"
     seed: int = 0
 
@@ -109,7 +114,7 @@ def resolve(name: str) -> SweepParam:
                       + " or a dotted plant parameter path (e.g. inverter.lag_s)")
 
 
-def nominal(param: SweepParam, plant: Any, scenario: Any) -> float:
+def nominal(param: SweepParam, plant: PlantParams, scenario: Scenario) -> float:
     """The parameter's value in the unchanged plant (or scenario)."""
     if param.path == SPEED:
         return scenario_speed(scenario)
@@ -124,7 +129,7 @@ def nominal(param: SweepParam, plant: Any, scenario: Any) -> float:
     return float(obj)
 
 
-def with_plant_value(plant: Any, path: str, value: float) -> Any:
+def with_plant_value(plant: PlantParams, path: str, value: float) -> PlantParams:
     """`plant` with the parameter at `path` set to `value`, range-checked like the YAML."""
     from gateway.common.schema import load_dataclass
     from sim.params import PlantParams
@@ -144,7 +149,7 @@ def with_plant_value(plant: Any, path: str, value: float) -> Any:
     return checked
 
 
-def scenario_speed(scen: Any) -> float:
+def scenario_speed(scen: Scenario) -> float:
     """The scenario's speed [km/h]: the driver's target, else the initial speed."""
     for ph in scen.driver:
         if ph.until_speed_kmh is not None:
@@ -155,7 +160,7 @@ def scenario_speed(scen: Any) -> float:
                       "initial speed to vary")
 
 
-def with_speed(scen: Any, kmh: float) -> Any:
+def with_speed(scen: Scenario, kmh: float) -> Scenario:
     """The scenario at another speed; the duration grows so the slower car still gets past
     the event (the road, the route and the KPI window in stations are unchanged)."""
     ref = scenario_speed(scen)
@@ -170,7 +175,7 @@ def with_speed(scen: Any, kmh: float) -> Any:
     return replace(scen, spec=new)
 
 
-def variant(setup: SweepSetup, unit: SweepUnit) -> tuple[Any, Any]:
+def variant(setup: SweepSetup, unit: SweepUnit) -> tuple[PlantParams, Scenario]:
     """(plant, scenario) for one unit."""
     scen = study.scenario(setup.scenario)
     if unit.path == SPEED:
