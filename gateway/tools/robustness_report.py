@@ -160,20 +160,13 @@ def add_parser(sub: Any) -> None:
                     "than passive. Training and held-out cells are summarised apart.",
         epilog="Example: quadgw study robustness --jobs 2 --out out/robustness --json")
     p.add_argument("--matrix", metavar="FILE", help="matrix YAML (default: the packaged one)")
-    p.add_argument("--config", metavar="FILE", help="gateway configuration (default: packaged)")
-    p.add_argument("--plant-params", metavar="FILE", help="base plant parameter file")
     p.add_argument("--set", choices=("all", *SETS), default="all",
                    help="run only the training or the held-out cells (default: all)")
     p.add_argument("--bound", action="store_true",
                    help="add each cell's physical bound (an optimisation per cell, cached: "
                         "minutes per cell the first time)")
     p.add_argument("--seed", type=int, default=0, help="sensor noise seed (default: 0)")
-    p.add_argument("--jobs", type=int, default=None,
-                   help="local worker processes (default: one per core)")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="Dask scheduler address (tcp://host:8786) instead of local processes")
-    p.add_argument("--out", default="out/robustness", metavar="DIR",
-                   help="output folder (default: out/robustness)")
+    study.add_study_arguments(p, "out/robustness")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run_cli)
 
@@ -185,6 +178,8 @@ def run_cli(args: argparse.Namespace) -> int:
     from gateway.config import load_config
     from sim.params import load_params
 
+    if args.scheduler:
+        study.require_dask()  # before any work: a plain install has no Dask client
     matrix = load_matrix(args.matrix) if args.matrix else default_matrix()
     if args.set != "all":
         matrix = replace(matrix, cells=tuple(c for c in matrix.cells if c.set == args.set))

@@ -237,6 +237,20 @@ def parallel_map(fn: Callable[[S, U], R], setup: S, units: Sequence[U], *,
     return [results[i] for i in range(len(units))]
 
 
+def add_study_arguments(p: Any, out_default: str) -> None:
+    """The options every parallel study shares (tune, sweep, study robustness)."""
+    p.add_argument("--jobs", type=int, metavar="N", help="local processes (default: all cores)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the units on a Dask cluster (e.g. tcp://host:8786) instead "
+                        "(needs the quadgw[cluster] extra)")
+    p.add_argument("--out", default=out_default, metavar="DIR",
+                   help=f"output folder (default: {out_default})")
+    p.add_argument("--config", metavar="FILE", help="gateway configuration (default: packaged)")
+    p.add_argument("--plant-params", metavar="FILE",
+                   help="plant parameter file; keys it does not name keep the packaged "
+                        "nominal values (default: packaged)")
+
+
 def require_dask() -> Any:
     """The `dask.distributed` module, or a ConfigError naming the extra that installs it."""
     try:

@@ -326,13 +326,7 @@ def add_subparser(sub: Any) -> None:
     p.add_argument("--scenario", default="zebra-bump", metavar="NAME",
                    help="scenario name or YAML file (default zebra-bump)")
     p.add_argument("--seed", type=int, default=0, help="sensor seed of every run (default 0)")
-    p.add_argument("--jobs", type=int, metavar="N", help="local processes (default: all cores)")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run on a Dask cluster instead (needs the quadgw[cluster] extra)")
-    p.add_argument("--out", default="out/sweep", metavar="DIR",
-                   help="output folder (default out/sweep)")
-    p.add_argument("--config", metavar="FILE", help="gateway configuration (default: packaged)")
-    p.add_argument("--plant-params", metavar="FILE", help="plant parameter file")
+    study.add_study_arguments(p, "out/sweep")
     p.set_defaults(func=_run)
 
 

@@ -265,12 +265,7 @@ def add_subparser(sub: Any) -> None:
     p.add_argument("--w1", type=float, default=1.0, help="eq 49 weight of RMS (default 1)")
     p.add_argument("--w2", type=float, default=1.0, help="eq 49 weight of VDV (default 1)")
     p.add_argument("--seed", type=int, default=0, help="sensor seed of every run (default 0)")
-    p.add_argument("--jobs", type=int, metavar="N", help="local processes (default: all cores)")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run the units on a Dask cluster (e.g. tcp://host:8786) instead")
-    p.add_argument("--out", default="out/tune", metavar="DIR", help="output folder")
-    p.add_argument("--config", metavar="FILE", help="gateway configuration (default: packaged)")
-    p.add_argument("--plant-params", metavar="FILE", help="plant parameter file")
+    study.add_study_arguments(p, "out/tune")
     p.set_defaults(func=_run)
 
 
