@@ -37,7 +37,7 @@ vcan-test: vcan-deps
 # The safety path (receive checks, state machine, torque limiter): branch coverage held at
 # 100 %, and mutation testing in a scratch copy under out/ (mutmut 2 rewrites the files it
 # mutates in place, so it never runs on the working tree). See tests/safety/MUTATION.md.
-SAFETY_SRC := gateway/common/e2e.py,gateway/common/codec.py,gateway/common/messages.py,gateway/safety.py,gateway/store.py
+SAFETY_SRC := gateway/common/e2e.py,gateway/common/codec.py,gateway/common/messages.py,gateway/safety.py,gateway/store.py,gateway/plausibility.py
 SAFETY_TESTS := tests/safety tests/test_codec.py tests/gateway/test_safety.py
 MUT_DIR := out/mutation
 

@@ -77,6 +77,25 @@ class EstimatorConfig:
 
 
 @dataclass(frozen=True)
+class PlausibilityConfig:
+    """Physical bounds on the sensor frames without E2E protection (gateway/plausibility.py)."""
+
+    enabled: bool = True
+    wheel_accel_max_rad_s2: float = field(default=1000.0, metadata=rng(1.0, 1e5))
+    wheel_spread_m_s: float = field(default=1.0, metadata=rng(0.01, 100.0))
+    wheel_spread_rel: float = field(default=0.25, metadata=rng(0.0, 10.0))
+    motor_speed_tol_rad_s: float = field(default=5.0, metadata=rng(0.01, 1000.0))
+    motor_speed_tol_rel: float = field(default=0.1, metadata=rng(0.0, 10.0))
+    travel_rate_max_mm_s: float = field(default=4000.0, metadata=rng(1.0, 1e6))
+    imu_longitudinal_max_m_s2: float = field(default=15.0, metadata=rng(0.1, 30.0))
+    imu_lateral_max_m_s2: float = field(default=15.0, metadata=rng(0.1, 30.0))
+    imu_vertical_max_m_s2: float = field(default=20.0, metadata=rng(0.1, 40.0))
+    gps_speed_tol_m_s: float = field(default=2.0, metadata=rng(0.01, 100.0))
+    gps_position_tol_m: float = field(default=1.0, metadata=rng(0.01, 1000.0))
+    gps_time_tol_s: float = field(default=0.5, metadata=rng(0.001, 3600.0))
+
+
+@dataclass(frozen=True)
 class LoggingConfig:
     """Log level, rate limit of repeated lines, and the optional CAN trace."""
 
@@ -108,6 +127,7 @@ class GatewayConfig:
     route: RouteConfig = field(default_factory=RouteConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    plausibility: PlausibilityConfig = field(default_factory=PlausibilityConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
 
 

@@ -31,7 +31,7 @@ import can
 
 from gateway.common import log as glog
 from gateway.common.clock import GcWatch, RateKeeper, RateStats, ScaledClock, freeze_heap
-from gateway.common.codec import Codec, RxChecker
+from gateway.common.codec import Codec, FrameError
 from gateway.common.route import RouteMap
 from gateway.common.schema import ConfigError
 from gateway.config import GatewayConfig, load_config
@@ -202,6 +202,7 @@ class Daemon:
                               active_cycles=c.active_cycles, fault_cycles=c.fault_cycles,
                               solver_failures=c.solver_failures, tx_errors=self.tx_errors,
                               bad_frames=store.checker.stats.bad_total,
+                              implausible=store.checker.stats.bad[FrameError.IMPLAUSIBLE],
                               rx_dropped=self.drops.total,
                               listener_errors=listener.errors, gc_pauses=gc_watch.pauses,
                               gc_max_ms=gc_watch.max_s * 1e3))
@@ -255,9 +256,10 @@ def _run(args: argparse.Namespace) -> int:
     glog.setup(cfg.logging.level)
     route = load_route(cfg, source)
     from gateway.assemble import build_core
+    from gateway.plausibility import rx_checker
 
     codec = Codec()
-    store = LatestValueStore(RxChecker(codec, cfg.logging.rate_limit_s))
+    store = LatestValueStore(rx_checker(cfg, codec))
     core = build_core(cfg, codec, store, route)
     recorder = None
     if cfg.logging.trace:

@@ -65,6 +65,21 @@ estimator:
   process_noise: 30.0     # Kalman filter jerk noise density, (m/s^3)^2/Hz
   speed_noise: 0.02       # wheel-speed measurement noise, m/s
 
+plausibility:             # physical bounds on the frames without E2E protection (gateway/plausibility.py)
+  enabled: true
+  wheel_accel_max_rad_s2: 1000.0  # largest change of a wheel speed per second (scenarios: 199)
+  wheel_spread_m_s: 1.0   # a wheel's ground speed off the median of the four by at most this ...
+  wheel_spread_rel: 0.25  # ... plus this share of it (a 2.2 m turn; scenarios: 0.19 m/s in all)
+  motor_speed_tol_rad_s: 5.0  # rear wheels' mean against motor speed / gear ratio, at the wheel ...
+  motor_speed_tol_rel: 0.1    # ... plus this share of it (scenarios: 2.2 rad/s at pull-away)
+  travel_rate_max_mm_s: 4000.0  # largest suspension travel speed (scenarios: 1490)
+  imu_longitudinal_max_m_s2: 15.0  # |longitudinal acceleration| (scenarios: 3.0)
+  imu_lateral_max_m_s2: 15.0       # |lateral acceleration| (scenarios: 0.07)
+  imu_vertical_max_m_s2: 20.0      # |vertical specific force - 1 g| (scenarios: 6.2)
+  gps_speed_tol_m_s: 2.0  # GPS speed against the front wheels' odometry (scenarios: 0.51)
+  gps_position_tol_m: 1.0 # a coordinate moves between fixes by at most the odometry distance + this
+  gps_time_tol_s: 0.5     # the logger's clocks advance by the receive interval within this
+
 logging:
   level: info             # debug, info, warning, error
   rate_limit_s: 5.0       # a repeated log line is printed at most once per this interval

@@ -120,7 +120,7 @@ class PlantNode:
         self.inverter = Inverter(params, self.codec, self.request)
         sp = params.sensors
         self.wheels = WheelSpeedSensors(sp.wheel_speed, self.rng, x0[veh.ANGLE:veh.ANGLE + 4],
-                                        0.0)
+                                        0.0, x0[veh.OMEGA:veh.OMEGA + 4])
         self.gps = Gps(sp.gps, scenario.route, self.rng, self._gps_period)
         self.gps.record(0.0, float(x0[veh.XB]), v0)
         self.wheel_speed = x0[veh.OMEGA:veh.OMEGA + 4].copy()

@@ -33,10 +33,15 @@ SECONDS_PER_DAY = 86400.0
 
 
 class WheelSpeedSensors:
-    """Four toothed-wheel encoders with edge timing."""
+    """Four toothed-wheel encoders with edge timing.
+
+    With `omegas` (the wheels' speeds at `now`) the encoders have been running before
+    `now`: their last edge is placed at constant speed and they read `omegas` (a wheel
+    too slow to pass a tooth within `timeout_s` reads zero), instead of reading zero
+    until two edges of the run have been timed."""
 
     def __init__(self, params: WheelSpeedSensorParams, rng: np.random.Generator,
-                 angles: FloatArray, now: float) -> None:
+                 angles: FloatArray, now: float, omegas: FloatArray | None = None) -> None:
         self.p = params
         self.rng = rng
         self.pitch = 2.0 * math.pi / params.teeth
@@ -46,6 +51,12 @@ class WheelSpeedSensors:
         self.last_time = [-math.inf] * 4
         self.speed = [0.0] * 4
         self._started = now
+        if omegas is not None:
+            for k, (a, w) in enumerate(zip(np.asarray(angles).tolist(),
+                                           np.asarray(omegas).tolist(), strict=True)):
+                if w * params.timeout_s > self.pitch:  # slower: it would read zero anyway
+                    self.last_time[k] = now - (a - self.last_index[k] * self.pitch) / w
+                    self.speed[k] = w
 
     def update(self, times: FloatArray, angles: FloatArray) -> FloatArray:
         """New speeds (rad/s) from wheel angles (4, m) at increasing `times` (m,)."""

@@ -11,7 +11,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import cast
@@ -41,6 +41,7 @@ class FrameError(enum.Enum):
     COUNTER_JUMPED = "counter_jumped"
     OUT_OF_RANGE = "out_of_range"
     NOT_DATA = "not_data"
+    IMPLAUSIBLE = "implausible"
 
 
 @dataclass(frozen=True)
@@ -147,10 +148,16 @@ class RxStats:
 
 
 class RxChecker:
-    """Receive path checks: the codec's checks plus alive-counter supervision and counts."""
+    """Receive path checks: the codec's checks plus alive-counter supervision and counts.
 
-    def __init__(self, codec: Codec, log_interval_s: float = 5.0) -> None:
+    `plausible(decoded)`, when given, is the last check of a frame that passed all others:
+    None to accept it, else the reason it is implausible (`FrameError.IMPLAUSIBLE`; see
+    `gateway.plausibility`)."""
+
+    def __init__(self, codec: Codec, log_interval_s: float = 5.0,
+                 plausible: Callable[[Decoded], str | None] | None = None) -> None:
         self.codec = codec
+        self.plausible = plausible
         self.stats = RxStats()
         self.counters: dict[str, CounterState] = {
             s.name: CounterState() for s in codec.table if s.protected}
@@ -167,6 +174,14 @@ class RxChecker:
             counter = None
         if isinstance(result, Decoded) and counter is not None:
             result = self._check_counter(result, counter, now)
+        if isinstance(result, Decoded) and self.plausible is not None:
+            try:
+                detail = self.plausible(result)
+            except Exception as exc:  # a bug in a check must not reach the loop
+                detail = f"check error: {exc}"
+            if detail is not None:
+                fid = self.codec.table.by_name[result.name].frame_id
+                result = BadFrame(FrameError.IMPLAUSIBLE, fid, result.name, detail, now)
         if isinstance(result, BadFrame):
             self.stats.bad[result.kind] += 1
             self._rlog.warning(result.kind.value, "bad frame", kind=result.kind.value,

@@ -19,9 +19,10 @@ from typing import Any
 import can
 
 from gateway.assemble import build_core
-from gateway.common.codec import Codec, RxChecker
+from gateway.common.codec import Codec
 from gateway.config import GatewayConfig
 from gateway.core import Controller, CycleRecord, GatewayCore
+from gateway.plausibility import rx_checker
 from gateway.safety import FaultBit
 from gateway.store import LatestValueStore
 
@@ -75,7 +76,7 @@ def run_lockstep(cfg: GatewayConfig, scenario: Any, plant_params: Any, seed: int
                      receive_own_messages=True)
     try:
         codec = Codec()
-        store = LatestValueStore(RxChecker(codec, cfg.logging.rate_limit_s))
+        store = LatestValueStore(rx_checker(cfg, codec))
         core = build_core(cfg, codec, store, scenario.route, controller)
         core.report_solver_time = False  # the trace depends on the inputs only
         plant = PlantNode(plant_params, scenario, plant_bus, seed=seed)
