@@ -19,6 +19,7 @@ Every closed-loop daemon's exit line must show overruns <= 1 % of its cycles.
 from __future__ import annotations
 
 import json
+from collections import Counter
 from typing import TYPE_CHECKING
 
 import pytest
@@ -131,7 +132,55 @@ def test_nmpc_daemon_exit(vcan_bench: VcanBench) -> None:
     stopped = check_exit(run)
     missed = stopped["overruns"] + stopped["solver_failures"]
     assert missed <= OVERRUN_LIMIT * stopped["cycles"], stopped
-    assert stopped["bad_frames"] == 0, stopped
+    check_restart_frames(bench, run)
+
+
+def check_restart_frames(bench: VcanBench, run: DaemonRun) -> None:
+    """On this bus (the plant and the daemon only) the one kind of bad frame is an
+    implausible one right after a lap start: at the --loop restart the vehicle is back at
+    its start (wheel speeds, GPS position and the GPS clocks jump). A checked input rejects
+    what comes within its timeout of its last good frame, then takes the next frame as a
+    first one: at most timeout / period + 1 frames per checked message and restart, none
+    later than that after the lap start. The daemon's counts equal its trace (the frames it
+    received) replayed through the same checks."""
+    from gateway.common.codec import BadFrame, Codec, FrameError
+    from gateway.config import load_config
+    from gateway.plausibility import CHECKED, rx_checker
+
+    stopped = run.stopped or {}
+    scale, table = run.scale, Codec().table
+    own = {s.frame_id for s in table.sent_by("GW")}  # nothing else sends on those here
+    checker = rx_checker(load_config(), Codec())
+    bad = []
+    for f in bench.read_frames(run.trace):
+        if f.can_id in own:
+            continue
+        res = checker.check(f.message(), f.ts / scale)
+        if isinstance(res, BadFrame):
+            bad.append((f.ts, res))
+    starts: list[float] = []
+    while (s := bench.lap_start_after(starts[-1] + 1e-6 if starts else run.launched)
+           ) is not None and s < run.stop_signal_at:
+        starts.append(s)
+    per_restart = sum(round(table.by_name[n].timeout_s / table.by_name[n].period_s) + 1
+                      for n in CHECKED)
+
+    def after_start(ts: float, name: str) -> bool:
+        spec = table.by_name.get(name)
+        reach = 2.0 * spec.timeout_s * scale if spec is not None and name in CHECKED else -1.0
+        return any(s - bench.period * scale <= ts <= s + reach for s in starts)
+
+    late = [(ts, b.kind.value, b.name, b.detail) for ts, b in bad if not after_start(ts, b.name)]
+    implausible = checker.stats.bad[FrameError.IMPLAUSIBLE]
+    by_name = Counter(b.name for _, b in bad)
+    bench.note(f"{run.name}: {len(starts)} lap start(s) on the bus during its run; "
+               f"bad_frames={stopped.get('bad_frames', -1):.0f} implausible="
+               f"{stopped.get('implausible', -1):.0f} (its trace replayed: {len(bad)}, "
+               f"implausible {implausible}: {dict(by_name)}; at most {per_restart} a lap start)")
+    assert stopped["bad_frames"] == len(bad) == implausible, (stopped, bad[:5])
+    assert stopped["implausible"] == implausible, stopped
+    assert not late, late[:5]
+    assert implausible <= per_restart * len(starts), (implausible, by_name)
 
 
 def test_passive_lap_on_vcan0(vcan_bench: VcanBench) -> None:
