@@ -4,9 +4,14 @@ Malformed frames come from can-utils (`cansend`, `cangen`), the plant is killed 
 restarted, the link goes down and up, and the daemon finally gets SIGTERM. Checked from
 candump's recording of the bus, the daemon's log, its trace and its exit line:
 
-- the daemon keeps running and counts every bad frame it received: its `bad_frames` exit
-  count equals its own trace's received frames replayed through the same receive checks,
-  and its `rx_dropped` count is 0: the kernel queue held every frame, the flood included;
+- the daemon keeps running and counts every bad frame it received: its `bad_frames` and
+  `implausible` exit counts equal its own trace's received frames replayed through the same
+  receive checks (plausibility included), and every frame others sent on the bus over the
+  trace's span is in the trace or among the `rx_dropped` frames the kernel dropped;
+- no random flood frame on an input the control loop reads without E2E protection (wheel
+  speeds, suspension travel, GPS: each checked against its own history) gets through the
+  checks; IMU_Accel, bounded per axis only (and not read by the control loop), passes
+  the random frames inside its bounds;
 - a bad frame on an input the comfort function needs is a fault: GW_Status shows FAULT, the
   daemon logs the fault bits, and the correction is zero from the first cycle that starts
   after the frame arrived (that cycle starts at most one scaled period later; only the
@@ -88,9 +93,10 @@ def bench(vcan_bench: VcanBench) -> Iterator[VcanBench]:
 
 def own(bench: VcanBench, f: BusFrame) -> bool:
     """A frame the daemon sent (python-can marks every frame on vcan0 as local, so the
-    trace's R/T flag cannot tell): GW_TorqueCorrection and GW_Status with a good CRC."""
+    trace's R/T flag cannot tell): GW_TorqueCorrection and GW_Status with a good CRC, not
+    one of the flood's random frames on those ids."""
     return f.can_id in (ID_CORRECTION, ID_STATUS) and not f.extended and isinstance(
-        bench.codec.decode(f.message()), Decoded)
+        bench.codec.decode(f.message()), Decoded) and (f.can_id, f.data) not in bench.flood
 
 
 def ready(bench: VcanBench, need_s: float = 1.0) -> Correction:
@@ -294,6 +300,7 @@ def test_cangen_flood(bench: VcanBench) -> None:
     total = FLOOD + FLOOD_PER_ID * len(ids)
     wanted = Counter(sent)
     _flood_sent[:] = sent
+    bench.flood.update(sent)  # before candump's log of it is read
 
     def flood() -> list[BusFrame] | None:
         seen = [f for f in bench.since(t0 - 0.01) if (f.can_id, f.data) in wanted]
@@ -435,8 +442,7 @@ def test_sigterm_zero_last_frame_and_complete_trace(bench: VcanBench) -> None:
     last = bench.codec.decode(sent[-1].message())
     assert isinstance(last, Decoded) and last.name == "GW_TorqueCorrection", last
     assert last.values["TorqueCorrection"] == 0.0 and last.values["CorrectionActive"] == 0.0
-    on_bus = [f.data for f in bench.since(run.launched, ID_CORRECTION)
-              if isinstance(bench.codec.decode(f.message()), Decoded)]
+    on_bus = [f.data for f in bench.since(run.launched, ID_CORRECTION) if own(bench, f)]
     assert [f.data for f in sent if f.can_id == ID_CORRECTION] == on_bus
     # what it received: every frame of its last seconds on the bus is in the trace
     t_sig = run.stop_signal_at
@@ -449,27 +455,37 @@ def test_sigterm_zero_last_frame_and_complete_trace(bench: VcanBench) -> None:
     # among the frames the kernel dropped (rx_dropped)
     received = [f for f in trace if not own(bench, f)]
     on_bus = [f for f in bench.since(received[0].ts - 1e-3) if f.ts <= received[-1].ts + 1e-3
-              and f.can_id not in (ID_CORRECTION, ID_STATUS)]
+              and not own(bench, f)]
     unseen = Counter((f.can_id, f.data) for f in on_bus) - Counter(
         (f.can_id, f.data) for f in received)
     assert sum(unseen.values()) == stopped.get("rx_dropped"), (sum(unseen.values()), stopped)
     # counted: its received frames replayed through the same receive checks (plausibility
-    # included); no flood frame on a sensor id got through them to the estimator
-    checker = rx_checker(load_config(), Codec())
-    flood = set(_flood_sent)
-    passed = []
+    # included); which of the flood's frames got through them
+    cfg = load_config()
+    checker = rx_checker(cfg, Codec())
+    passed: list[Decoded] = []
     for f in received:
         res = checker.check(f.message(), f.ts / scale)
-        if isinstance(res, Decoded) and (f.can_id, f.data) in flood:
-            passed.append((f.can_id, f.data.hex(), res.name))
+        if isinstance(res, Decoded) and (f.can_id, f.data) in bench.flood:
+            passed.append(res)
     replay = checker.stats.bad_total
     implausible = checker.stats.bad[FrameError.IMPLAUSIBLE]
+    flood_ids = Counter(fid for fid, _ in _flood_sent)
     bench.note(f"SIGTERM: trace replayed: {len(received)} received frames, "
                f"{sum(unseen.values())} on the bus not in the trace (rx_dropped "
-               f"{stopped.get('rx_dropped', -1):.0f}), implausible {implausible} (daemon: "
-               f"{stopped.get('implausible', -1):.0f}), flood frames accepted: {passed}")
-    sensor = [p for p in passed if p[2] in CHECKED]
-    assert not sensor, sensor
+               f"{stopped.get('rx_dropped', -1):.0f}); implausible {implausible} (daemon: "
+               f"{stopped.get('implausible', -1):.0f}); flood frames that passed every check: "
+               f"{dict(Counter(d.name for d in passed))} of "
+               f"{ {s.name: flood_ids[s.frame_id] for s in bench.codec.table} }")
+    # the inputs checked against their history: no random frame gets through
+    history = [(d.name, d.values) for d in passed if d.name in CHECKED and d.name != "IMU_Accel"]
+    assert not history, history[:5]
+    # IMU_Accel (bounds per axis only; the control loop does not read it): inside them
+    p = cfg.plausibility
+    assert all(abs(d.values["AccelLongitudinal"]) <= p.imu_longitudinal_max_m_s2
+               and abs(d.values["AccelLateral"]) <= p.imu_lateral_max_m_s2
+               and abs(d.values["AccelVertical"] - 9.81) <= p.imu_vertical_max_m_s2
+               for d in passed if d.name == "IMU_Accel")
     kinds = ", ".join(f"{k.value} {n}" for k, n in checker.stats.bad.items() if n)
     pct = 100.0 * stopped["overruns"] / max(stopped["cycles"], 1)
     bench.note(f"SIGTERM: exit {run.returncode}; the last correction frame on the bus zero, "
@@ -485,6 +501,7 @@ def test_sigterm_zero_last_frame_and_complete_trace(bench: VcanBench) -> None:
                f"gc_pauses={stopped.get('gc_pauses', -1):.0f} "
                f"gc_max_ms={stopped.get('gc_max_ms', -1):.1f}")
     assert stopped["bad_frames"] == replay, (stopped, kinds)
+    assert stopped["implausible"] == implausible, (stopped, kinds)
     assert stopped["overruns"] <= FAULT_OVERRUN_LIMIT * stopped["cycles"], stopped
     if _flapped:
         assert tx_errors > 0, stopped

@@ -89,6 +89,9 @@ class VcanBench:
         self.corrections: list[Correction] = []
         self.statuses: list[Status] = []
         self.wheels: list[tuple[float, float]] = []  # (ts, front-left wheel speed rad/s)
+        # (id, data) of the frames a test flooded the bus with: kept in `frames`, never
+        # taken for the plant's wheel speeds or the gateway's corrections and statuses
+        self.flood: set[tuple[int, bytes]] = set()
         self.plant: PlantRun | None = None
         self.daemon: DaemonRun | None = None
         self.daemons: list[DaemonRun] = []
@@ -134,7 +137,8 @@ class VcanBench:
         new = self.tail.read()
         for f in new:
             self.frames.append(f)
-            if f.extended or f.remote or f.can_id not in (ID_CORRECTION, ID_STATUS, ID_WHEELS):
+            if f.extended or f.remote or f.can_id not in (ID_CORRECTION, ID_STATUS, ID_WHEELS) \
+                    or (f.can_id, f.data) in self.flood:
                 continue
             dec = self.codec.decode(f.message())
             if not isinstance(dec, Decoded):
