@@ -8,10 +8,10 @@ candump's recording of the bus, the daemon's log, its trace and its exit line:
   `implausible` exit counts equal its own trace's received frames replayed through the same
   receive checks (plausibility included), and every frame others sent on the bus over the
   trace's span is in the trace or among the `rx_dropped` frames the kernel dropped;
-- no random flood frame on an input the control loop reads without E2E protection (wheel
-  speeds, suspension travel, GPS: each checked against its own history) gets through the
-  checks; IMU_Accel, bounded per axis only (and not read by the control loop), passes
-  the random frames inside its bounds;
+- no random flood frame on an unprotected input the control loop reads (wheel speeds,
+  suspension travel, the GPS fix: each checked against its own history) gets through the
+  checks; IMU_Accel, bounded per axis only (and, like VBOX_2 and VBOX_TIME, not read by
+  the control loop), passes only random frames inside its bounds;
 - a bad frame on an input the comfort function needs is a fault: GW_Status shows FAULT, the
   daemon logs the fault bits, and the correction is zero from the first cycle that starts
   after the frame arrived (that cycle starts at most one scaled period later; only the
@@ -71,6 +71,10 @@ LOG_INTERVAL_S = 5.0  # logging.rate_limit_s: a repeated log line waits this lon
 FLOOD = 10_000  # random ids, lengths and payloads
 FLOOD_PER_ID = 2_000  # random payloads of the right length on each protected and sensor id
 LATEST_S = 6.0  # simulated s into a plant's lap after which a test starts a fresh plant
+# The unprotected frames the control loop reads (gateway.core: the estimator's wheel speeds
+# and suspension travel, the localiser's RTK fix and VBOX_1's satellites). IMU_Accel,
+# VBOX_2 and VBOX_TIME are checked too, but only recorded, never read.
+READ = ("WheelSpeeds", "SuspensionTravel", "VBOX_1", "VBOX_RTK_LAT", "VBOX_RTK_LON")
 
 _fault_logged: dict[int, float] = {}  # fault bits -> wall time the daemon last logged them
 _flapped: list[bool] = []
@@ -477,9 +481,11 @@ def test_sigterm_zero_last_frame_and_complete_trace(bench: VcanBench) -> None:
                f"{stopped.get('implausible', -1):.0f}); flood frames that passed every check: "
                f"{dict(Counter(d.name for d in passed))} of "
                f"{ {s.name: flood_ids[s.frame_id] for s in bench.codec.table} }")
-    # the inputs checked against their history: no random frame gets through
-    history = [(d.name, d.values) for d in passed if d.name in CHECKED and d.name != "IMU_Accel"]
-    assert not history, history[:5]
+    # the unprotected inputs the control loop reads, each checked against its history: no
+    # random frame gets through to the estimator or the localiser
+    assert set(READ) <= set(CHECKED)
+    read = [(d.name, d.values) for d in passed if d.name in READ]
+    assert not read, read[:5]
     # IMU_Accel (bounds per axis only; the control loop does not read it): inside them
     p = cfg.plausibility
     assert all(abs(d.values["AccelLongitudinal"]) <= p.imu_longitudinal_max_m_s2
