@@ -36,7 +36,7 @@ import can
 from gateway import realtime
 from gateway.common import log as glog
 from gateway.common.clock import GcWatch, RateKeeper, RateStats, ScaledClock, freeze_heap
-from gateway.common.codec import Codec, RxChecker
+from gateway.common.codec import Codec, FrameError
 from gateway.common.route import RouteMap
 from gateway.common.schema import ConfigError
 from gateway.config import GatewayConfig
@@ -202,6 +202,7 @@ class Daemon:
                               active_cycles=c.active_cycles, fault_cycles=c.fault_cycles,
                               solver_failures=c.solver_failures, tx_errors=self.tx_errors,
                               bad_frames=store.checker.stats.bad_total,
+                              implausible=store.checker.stats.bad[FrameError.IMPLAUSIBLE],
                               rx_dropped=self.drops.total,
                               listener_errors=listener.errors, gc_pauses=gc_watch.pauses,
                               gc_max_ms=gc_watch.max_s * 1e3))
@@ -308,9 +309,10 @@ def bus_failure(interface: str, channel: str, exc: BaseException, where: str) ->
 def _build(cfg: GatewayConfig, route: RouteMap | None) -> GatewayCore:
     """The gateway core, with a log line around the controller build (a compile is slow)."""
     from gateway.assemble import build_core
+    from gateway.plausibility import rx_checker
 
     codec = Codec()
-    store = LatestValueStore(RxChecker(codec, cfg.logging.rate_limit_s))
+    store = LatestValueStore(rx_checker(cfg, codec))
     t0 = time.monotonic()
     if cfg.controller.kind == "nmpc":
         _LOG.info(glog.kv("building the NMPC", compile=cfg.controller.nmpc.compile))

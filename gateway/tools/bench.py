@@ -160,8 +160,9 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str
     """One daemon run against the real-time plant (thread), the echo beside it."""
     from gateway.assemble import build_core
     from gateway.common.clock import RateStats, ScaledClock
-    from gateway.common.codec import Codec, RxChecker
+    from gateway.common.codec import Codec
     from gateway.daemon import CycleTiming, Daemon
+    from gateway.plausibility import rx_checker
     from gateway.store import LatestValueStore
     from sim.params import load_params
     from sim.realtime import run_realtime
@@ -172,7 +173,7 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str
     cfg = replace(cfg, bus=replace(cfg.bus, interface="virtual", channel=channel),
                   loop=replace(cfg.loop, time_scale=1.0))
     codec = Codec()
-    store = LatestValueStore(RxChecker(codec))
+    store = LatestValueStore(rx_checker(cfg, codec))
     core = build_core(cfg, codec, store, sc.route)
     stop = threading.Event()
     plant_bus = can.Bus(interface="virtual", channel=channel)

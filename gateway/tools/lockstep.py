@@ -25,9 +25,10 @@ from typing import TYPE_CHECKING, Any
 import can
 
 from gateway.assemble import build_core
-from gateway.common.codec import Codec, RxChecker
+from gateway.common.codec import Codec
 from gateway.config import GatewayConfig
 from gateway.core import Controller, CycleRecord, GatewayCore
+from gateway.plausibility import rx_checker
 from gateway.safety import FaultBit
 from gateway.store import LatestValueStore
 
@@ -88,7 +89,7 @@ def run_lockstep(cfg: GatewayConfig, scenario: Scenario, plant_params: PlantPara
                      receive_own_messages=True)
     try:
         codec = Codec()
-        store = LatestValueStore(RxChecker(codec, cfg.logging.rate_limit_s))
+        store = LatestValueStore(rx_checker(cfg, codec))
         core = build_core(cfg, codec, store, scenario.route if route is None else route,
                           controller)
         core.report_solver_time = False  # the trace depends on the inputs only

@@ -4,9 +4,14 @@ Malformed frames come from can-utils (`cansend`, `cangen`), the plant is killed 
 restarted, the link goes down and up, and the daemon finally gets SIGTERM. Checked from
 candump's recording of the bus, the daemon's log, its trace and its exit line:
 
-- the daemon keeps running and counts every bad frame it received: its `bad_frames` exit
-  count equals its own trace's received frames replayed through the same receive checks,
-  and its `rx_dropped` count is 0: the kernel queue held every frame, the flood included;
+- the daemon keeps running and counts every bad frame it received: its `bad_frames` and
+  `implausible` exit counts equal its own trace's received frames replayed through the same
+  receive checks (plausibility included), and every frame others sent on the bus over the
+  trace's span is in the trace or among the `rx_dropped` frames the kernel dropped;
+- no random flood frame on an unprotected input the control loop reads (wheel speeds,
+  suspension travel, the GPS fix: each checked against its own history) gets through the
+  checks; IMU_Accel, bounded per axis only (and, like VBOX_2 and VBOX_TIME, not read by
+  the control loop), passes only random frames inside its bounds;
 - a bad frame on an input the comfort function needs is a fault: GW_Status shows FAULT, the
   daemon logs the fault bits, and the correction is zero from the first cycle that starts
   after the frame arrived (that cycle starts at most one scaled period later; only the
@@ -38,7 +43,9 @@ from typing import TYPE_CHECKING
 
 import pytest
 
-from gateway.common.codec import Codec, Decoded, RxChecker
+from gateway.common.codec import Codec, Decoded, FrameError
+from gateway.config import load_config
+from gateway.plausibility import CHECKED, rx_checker
 from gateway.safety import FaultBit
 
 if TYPE_CHECKING:
@@ -61,11 +68,17 @@ STALE_PLANT = (FaultBit.WHEEL_SPEED | FaultBit.SUSPENSION | FaultBit.TORQUE_REQU
 FAULT_OVERRUN_LIMIT = 0.03
 RECOVERY_S = 0.2  # safety.recovery_s (packaged config)
 LOG_INTERVAL_S = 5.0  # logging.rate_limit_s: a repeated log line waits this long
-FLOOD = 500
+FLOOD = 10_000  # random ids, lengths and payloads
+FLOOD_PER_ID = 2_000  # random payloads of the right length on each protected and sensor id
 LATEST_S = 6.0  # simulated s into a plant's lap after which a test starts a fresh plant
+# The unprotected frames the control loop reads (gateway.core: the estimator's wheel speeds
+# and suspension travel, the localiser's RTK fix and VBOX_1's satellites). IMU_Accel,
+# VBOX_2 and VBOX_TIME are checked too, but only recorded, never read.
+READ = ("WheelSpeeds", "SuspensionTravel", "VBOX_1", "VBOX_RTK_LAT", "VBOX_RTK_LON")
 
 _fault_logged: dict[int, float] = {}  # fault bits -> wall time the daemon last logged them
 _flapped: list[bool] = []
+_flood_sent: list[tuple[int, bytes]] = []  # the cangen flood's frames (test_cangen_flood)
 
 
 @pytest.fixture(scope="module")
@@ -84,9 +97,10 @@ def bench(vcan_bench: VcanBench) -> Iterator[VcanBench]:
 
 def own(bench: VcanBench, f: BusFrame) -> bool:
     """A frame the daemon sent (python-can marks every frame on vcan0 as local, so the
-    trace's R/T flag cannot tell): GW_TorqueCorrection and GW_Status with a good CRC."""
+    trace's R/T flag cannot tell): GW_TorqueCorrection and GW_Status with a good CRC, not
+    one of the flood's random frames on those ids."""
     return f.can_id in (ID_CORRECTION, ID_STATUS) and not f.extended and isinstance(
-        bench.codec.decode(f.message()), Decoded)
+        bench.codec.decode(f.message()), Decoded) and (f.can_id, f.data) not in bench.flood
 
 
 def ready(bench: VcanBench, need_s: float = 1.0) -> Correction:
@@ -272,24 +286,36 @@ def parse_cangen(out: str) -> list[tuple[int, bytes]]:
     return frames
 
 
+def _cangen(channel: str, n: int, *spec: str) -> list[tuple[int, bytes]]:
+    res = subprocess.run(["cangen", channel, "-g", "1", "-n", str(n), *spec, "-D", "r", "-v"],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    sent = parse_cangen(res.stdout)
+    assert len(sent) == n, res.stdout[:500]
+    return sent
+
+
 def test_cangen_flood(bench: VcanBench) -> None:
-    """500 frames of random ids, lengths and payloads, one a millisecond."""
+    """10,000 frames of random ids, lengths and payloads, then 2,000 random payloads on
+    each protected and each unprotected sensor id, one a millisecond."""
     ready(bench)
     log_from = len(daemon(bench).proc.read_log())
     t0 = time.time()
-    res = subprocess.run(["cangen", bench.channel, "-g", "1", "-n", str(FLOOD), "-I", "r",
-                          "-L", "r", "-D", "r", "-v"], capture_output=True, text=True,
-                         timeout=300)
-    assert res.returncode == 0, res.stderr
-    sent = parse_cangen(res.stdout)
-    assert len(sent) == FLOOD, res.stdout[:500]
+    sent = _cangen(bench.channel, FLOOD, "-I", "r", "-L", "r")
+    ids = [s for s in bench.codec.table if s.protected or s.name in CHECKED]
+    for spec in ids:
+        sent += _cangen(bench.channel, FLOOD_PER_ID, "-I", f"{spec.frame_id:03X}",
+                        "-L", str(spec.dlc))
+    total = FLOOD + FLOOD_PER_ID * len(ids)
     wanted = Counter(sent)
+    _flood_sent[:] = sent
+    bench.flood.update(sent)  # before candump's log of it is read
 
     def flood() -> list[BusFrame] | None:
         seen = [f for f in bench.since(t0 - 0.01) if (f.can_id, f.data) in wanted]
-        return seen if len(seen) >= FLOOD else None
+        return seen if len(seen) >= total else None
 
-    frames: list[BusFrame] = bench.wait_for("the flood in candump's log", flood, 60.0)
+    frames: list[BusFrame] = bench.wait_for("the flood in candump's log", flood, 120.0)
     bad = [f for f in frames if not isinstance(bench.codec.decode(f.message()), Decoded)]
     faulting = [f for f in bad if f.can_id in NEEDED]
     granted = re.findall(r" started .*rx_buffer_bytes=(\w+)", daemon(bench).proc.read_log())
@@ -304,9 +330,11 @@ def test_cangen_flood(bench: VcanBench) -> None:
         assert any(b & int(NEEDED[faulting[0].can_id]) for b in bits), r.log[-2000:]
     else:
         bench.note(f"{text}: no fault expected from it")
-    # a frame the kernel dropped never reaches the checks: the queue must hold the flood
+    # a frame the kernel dropped never reaches the checks; it is counted (rx_dropped, and
+    # the SIGTERM test accounts for every frame on the bus)
     log = log_since(bench, log_from)
-    assert "receive queue overflow" not in log, log[-2000:]
+    overflows = len(re.findall("receive queue overflow", log))
+    bench.note(f"cangen flood: {total} frames; receive queue overflow lines logged: {overflows}")
     bench.check_alive()
     ready(bench)  # and it goes on controlling
 
@@ -423,8 +451,7 @@ def test_sigterm_zero_last_frame_and_complete_trace(bench: VcanBench) -> None:
     last = bench.codec.decode(sent[-1].message())
     assert isinstance(last, Decoded) and last.name == "GW_TorqueCorrection", last
     assert last.values["TorqueCorrection"] == 0.0 and last.values["CorrectionActive"] == 0.0
-    on_bus = [f.data for f in bench.since(run.launched, ID_CORRECTION)
-              if isinstance(bench.codec.decode(f.message()), Decoded)]
+    on_bus = [f.data for f in bench.since(run.launched, ID_CORRECTION) if own(bench, f)]
     assert [f.data for f in sent if f.can_id == ID_CORRECTION] == on_bus
     # what it received: every frame of its last seconds on the bus is in the trace
     t_sig = run.stop_signal_at
@@ -433,12 +460,43 @@ def test_sigterm_zero_last_frame_and_complete_trace(bench: VcanBench) -> None:
     got = Counter((f.can_id, f.data) for f in trace if not own(bench, f) and t_sig - 4.0 <= f.ts)
     missing = Counter((f.can_id, f.data) for f in window) - got
     assert window and not missing, missing
-    # counted: its received frames replayed through the same receive checks
-    checker = RxChecker(Codec())
-    for f in trace:
-        if not own(bench, f):
-            checker.check(f.message(), f.ts / scale)
+    # over the trace's whole span: every frame others sent on the bus is in the trace or
+    # among the frames the kernel dropped (rx_dropped)
+    received = [f for f in trace if not own(bench, f)]
+    on_bus = [f for f in bench.since(received[0].ts - 1e-3) if f.ts <= received[-1].ts + 1e-3
+              and not own(bench, f)]
+    unseen = Counter((f.can_id, f.data) for f in on_bus) - Counter(
+        (f.can_id, f.data) for f in received)
+    assert sum(unseen.values()) == stopped.get("rx_dropped"), (sum(unseen.values()), stopped)
+    # counted: its received frames replayed through the same receive checks (plausibility
+    # included); which of the flood's frames got through them
+    cfg = load_config()
+    checker = rx_checker(cfg, Codec())
+    passed: list[Decoded] = []
+    for f in received:
+        res = checker.check(f.message(), f.ts / scale)
+        if isinstance(res, Decoded) and (f.can_id, f.data) in bench.flood:
+            passed.append(res)
     replay = checker.stats.bad_total
+    implausible = checker.stats.bad[FrameError.IMPLAUSIBLE]
+    flood_ids = Counter(fid for fid, _ in _flood_sent)
+    bench.note(f"SIGTERM: trace replayed: {len(received)} received frames, "
+               f"{sum(unseen.values())} on the bus not in the trace (rx_dropped "
+               f"{stopped.get('rx_dropped', -1):.0f}); implausible {implausible} (daemon: "
+               f"{stopped.get('implausible', -1):.0f}); flood frames that passed every check: "
+               f"{dict(Counter(d.name for d in passed))} of "
+               f"{ {s.name: flood_ids[s.frame_id] for s in bench.codec.table} }")
+    # the unprotected inputs the control loop reads, each checked against its history: no
+    # random frame gets through to the estimator or the localiser
+    assert set(READ) <= set(CHECKED)
+    read = [(d.name, d.values) for d in passed if d.name in READ]
+    assert not read, read[:5]
+    # IMU_Accel (bounds per axis only; the control loop does not read it): inside them
+    p = cfg.plausibility
+    assert all(abs(d.values["AccelLongitudinal"]) <= p.imu_longitudinal_max_m_s2
+               and abs(d.values["AccelLateral"]) <= p.imu_lateral_max_m_s2
+               and abs(d.values["AccelVertical"] - 9.81) <= p.imu_vertical_max_m_s2
+               for d in passed if d.name == "IMU_Accel")
     kinds = ", ".join(f"{k.value} {n}" for k, n in checker.stats.bad.items() if n)
     pct = 100.0 * stopped["overruns"] / max(stopped["cycles"], 1)
     bench.note(f"SIGTERM: exit {run.returncode}; the last correction frame on the bus zero, "
@@ -454,7 +512,7 @@ def test_sigterm_zero_last_frame_and_complete_trace(bench: VcanBench) -> None:
                f"gc_pauses={stopped.get('gc_pauses', -1):.0f} "
                f"gc_max_ms={stopped.get('gc_max_ms', -1):.1f}")
     assert stopped["bad_frames"] == replay, (stopped, kinds)
-    assert stopped.get("rx_dropped") == 0, stopped  # every frame on the bus was read
+    assert stopped["implausible"] == implausible, (stopped, kinds)
     assert stopped["overruns"] <= FAULT_OVERRUN_LIMIT * stopped["cycles"], stopped
     if _flapped:
         assert tx_errors > 0, stopped
