@@ -209,7 +209,7 @@ def test_gps_speed_against_the_wheel_odometry(v: float, frac: float, up: bool) -
         p(_wheels(v / GEO.radius_front, 0.0))
         gps = max(v + sign * f * CFG.gps_speed_tol_m_s, 0.0)
         detail = p(_vbox2(gps, 600.0, 0.001))
-        clipped = gps == 0.0 and v < CFG.gps_speed_tol_m_s * OUT  # no speed below zero
+        clipped = gps == 0.0 and v <= CFG.gps_speed_tol_m_s  # no speed below zero: |0 - v|
         assert (detail is None) is (ok or clipped), detail
 
 
