@@ -51,6 +51,7 @@ from vcan_procs import (
 from vcan_reference import Reference, ReferenceRun, measure_cycle_ms
 
 SCREEN_SHARE = 0.5
+CANDUMP_RCVBUF = 32 << 20  # bytes asked for candump's queue (root: SO_RCVBUFFORCE)
 
 
 class VcanBench:
@@ -99,7 +100,11 @@ class VcanBench:
         self.notes: list[str] = []
         self._count = 0
         self.quadgw = quadgw_command()
-        self.candump = start_process(["candump", "-D", "-L", channel], workdir / "candump.log")
+        # The recording is the reference of the tests: a queue that holds the cangen flood
+        # (candump's default one overflowed in the guest while it wrote), and -d: a drop is
+        # reported in its log, and the bench fails on it (check_alive)
+        self.candump = start_process(["candump", "-D", "-d", "-r", str(CANDUMP_RCVBUF), "-L",
+                                      channel], workdir / "candump.log")
         self.tail = LogTail(self.candump.log_path)
         self._wait_candump_ready()
 
@@ -170,6 +175,9 @@ class VcanBench:
     def check_alive(self, plant: bool = True, daemon: bool = True) -> None:
         if not self.candump.running():
             raise BenchError(f"candump exited: {self.candump.read_log()[-2000:]}")
+        if self.tail.drops:
+            raise BenchError(f"candump dropped frames, the recording of the bus is incomplete: "
+                             f"{self.tail.drops[-1]}")
         if daemon and self.daemon is not None and not self.daemon.proc.running():
             raise BenchError(f"the daemon {self.daemon.name} exited "
                              f"({self.daemon.proc.proc.returncode}):\n"

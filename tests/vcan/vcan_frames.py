@@ -101,6 +101,7 @@ class LogTail:
         self.path = path
         self._pos = 0
         self._rest = b""
+        self.drops: list[str] = []  # candump -d: `DROPCOUNT: dropped N CAN frames ...`
 
     def read(self) -> list[BusFrame]:
         try:
@@ -114,9 +115,12 @@ class LogTail:
         self._rest = lines.pop()
         frames = []
         for raw in lines:
-            frame = parse_log_line(raw.decode(errors="replace"))
+            line = raw.decode(errors="replace")
+            frame = parse_log_line(line)
             if frame is not None:
                 frames.append(frame)
+            elif line.startswith("DROPCOUNT"):
+                self.drops.append(line)
         return frames
 
 
