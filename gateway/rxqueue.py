@@ -20,8 +20,10 @@ import can
 SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 SO_MEMINFO = getattr(socket, "SO_MEMINFO", 55)
 _MEMINFO_FIELDS = 9  # SK_MEMINFO_VARS; the last one, SK_MEMINFO_DROPS, is the drop count
-# A longer wait than this is not a queue (a 2 MiB queue holds under a second of a full
-# 1 Mbit/s bus) but a frame stamped on another clock, or a wall-clock step: taken as 0.
+# A longer wait than this (scaled s: wall s / loop.time_scale) is not a queue (a 2 MiB queue
+# holds under a second of a full 1 Mbit/s bus) but a frame stamped on another clock, or a
+# wall-clock step: taken as 0. Scaled, so that a slow host on a stretched time scale (a
+# test VM) stores a frame that waited long at its kernel time, as the car would.
 MAX_PLAUSIBLE_WAIT_S = 10.0
 
 
@@ -36,7 +38,7 @@ def queue_wait(msg: can.Message, scale: float = 1.0,
     """How long `msg` waited between its receive timestamp (the kernel's, on SocketCAN; the
     sender's, on python-can's virtual bus) and now, in scaled s; 0 when not plausible."""
     waited = (time.time() if wall is None else wall) - msg.timestamp
-    if msg.timestamp <= 0 or not 0.0 < waited <= MAX_PLAUSIBLE_WAIT_S:
+    if msg.timestamp <= 0 or not 0.0 < waited <= MAX_PLAUSIBLE_WAIT_S * scale:
         return 0.0
     return waited / scale
 

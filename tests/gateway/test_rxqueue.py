@@ -55,6 +55,8 @@ def test_a_socket_that_cannot_report_is_not_watched() -> None:
     (1000.5, 1.0, 0.0),  # stamped after now: a wall-clock step, taken as no wait
     (0.0, 1.0, 0.0),  # no timestamp
     (900.0, 1.0, 0.0),  # 100 s is no queue: another clock or a step, taken as no wait
+    (900.0, 20.0, 5.0),  # ... but on a time scale of 20 it is 5 scaled s: a long queue
+    (500.0, 20.0, 0.0),  # 25 scaled s is not
 ])
 def test_queue_wait_from_the_receive_timestamp(stamp: float, scale: float, wait: float) -> None:
     msg = can.Message(arbitration_id=0x200, data=bytes(8), timestamp=stamp)
