@@ -10,7 +10,8 @@ candump's recording of the bus, the daemon's log, its trace and its exit line:
   trace's span is in the trace or among the `rx_dropped` frames the kernel dropped;
 - a random flood frame on an unprotected input the control loop reads (wheel speeds,
   suspension travel, the GPS fix: each checked against its own history) gets through the
-  checks only as the first frame after the input went stale (at most 1 % of them); IMU_Accel, bounded per axis only (and, like VBOX_2 and VBOX_TIME, not read by
+  checks only as the first frame after the input went stale (at most 1 % of them);
+  IMU_Accel, bounded per axis only (and, like VBOX_2 and VBOX_TIME, not read by
   the control loop), passes only random frames inside its bounds;
 - a bad frame on an input the comfort function needs is a fault: GW_Status shows FAULT, the
   daemon logs the fault bits, and the correction is zero from the first cycle that starts
