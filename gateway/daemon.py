@@ -203,6 +203,7 @@ class Daemon:
                               solver_failures=c.solver_failures, tx_errors=self.tx_errors,
                               bad_frames=store.checker.stats.bad_total,
                               implausible=store.checker.stats.bad[FrameError.IMPLAUSIBLE],
+                              unconfirmed=store.checker.stats.unconfirmed,
                               rx_dropped=self.drops.total,
                               listener_errors=listener.errors, gc_pauses=gc_watch.pauses,
                               gc_max_ms=gc_watch.max_s * 1e3))

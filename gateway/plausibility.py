@@ -24,11 +24,17 @@ of the class `implausible`, counted, logged rate limited, and not stored):
 
 `dt` is the time since the last accepted frame of that message, at least its period (a
 frame that waited behind a backlog is not held to a shorter interval). A reference older
-than the message's timeout is dropped and the next frame is accepted as a first one: a
-stream of implausible frames leaves the input stale (the control loop sees no fresh value:
-zero correction, fault bit) for one timeout, after which the input recovers by itself. A
-check whose reference (the last accepted frame, the inverter's motor speed, the wheel
-odometry, a latitude) is missing or stale is skipped.
+than the message's timeout is dropped. A message checked against its own history
+(`CONFIRMED`) then has nothing to hold its next frame against: that frame, if it passes
+the checks that need no history, is held as a candidate (`UNCONFIRMED`: not stored, not a
+bad frame) and accepted only when the next frame agrees with it (the history checks
+passed against the candidate); one that does not agree becomes the new candidate. So at
+start-up and after an outage an input needs two consistent frames, and a single random
+frame between lost ones never reaches the estimator. A stream of implausible frames
+leaves the input stale (the control loop sees no fresh value: zero correction, fault bit)
+for one timeout, after which two consistent frames bring it back. A check whose other
+reference (the inverter's motor speed, the wheel odometry, a latitude) is missing or
+stale is skipped.
 
 Each check's usage (observed over allowed; above 1 is implausible) is kept as a peak per
 check, so the margin over a clean run can be read off (`peak`).
@@ -40,7 +46,7 @@ import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
-from gateway.common.codec import Codec, Decoded, RxChecker
+from gateway.common.codec import UNCONFIRMED_DETAIL, Codec, Decoded, RxChecker
 from gateway.common.messages import MessageTable
 from gateway.config import GatewayConfig, PlausibilityConfig
 
@@ -54,6 +60,9 @@ TRAVELS = ("SuspTravelFL", "SuspTravelFR", "SuspTravelRL", "SuspTravelRR")
 LATITUDES = (("VBOX_RTK_LAT", "LatitudeRTK"), ("VBOX_1", "Latitude"))
 CHECKED = ("WheelSpeeds", "SuspensionTravel", "IMU_Accel", "VBOX_1", "VBOX_2",
            "VBOX_RTK_LAT", "VBOX_RTK_LON", "VBOX_TIME")
+# the messages checked against their own last accepted frame: a first one needs a second
+CONFIRMED = frozenset(CHECKED) - {"IMU_Accel"}
+UNCONFIRMED = UNCONFIRMED_DETAIL
 
 # (check, signal, observed, allowed)
 Test = tuple[str, str, float, float]
@@ -71,11 +80,15 @@ class Geometry:
 class Plausibility:
     """Physical plausibility of the unprotected sensor frames; call it with each good frame."""
 
-    def __init__(self, cfg: PlausibilityConfig, geometry: Geometry, table: MessageTable) -> None:
-        self.cfg, self.geo = cfg, geometry
+    def __init__(self, cfg: PlausibilityConfig, geometry: Geometry, table: MessageTable,
+                 confirm: bool = True) -> None:
+        self.cfg, self.geo, self.confirm = cfg, geometry, confirm
         self._period = {s.name: s.period_s for s in table}
         self._timeout = {s.name: s.timeout_s for s in table}
         self._last: dict[str, Decoded] = {}
+        self._candidate: dict[str, Decoded] = {}
+        # what the history checks of the frame being judged compare it with
+        self._against: Decoded | None = None
         self.peak: dict[str, float] = {}
         self._checks: dict[str, Callable[[Decoded], Iterable[Test]]] = {
             "WheelSpeeds": self._wheels, "SuspensionTravel": self._travel,
@@ -84,18 +97,39 @@ class Plausibility:
             "VBOX_TIME": self._vbox_time}
 
     def __call__(self, dec: Decoded) -> str | None:
-        """None when `dec` is plausible (it becomes the reference), else why not."""
+        """None when `dec` is plausible (it becomes the reference), `UNCONFIRMED` when it is
+        held as a candidate, else why it is implausible."""
         check = self._checks.get(dec.name) if self.cfg.enabled else None
-        detail = self._judge(check(dec)) if check is not None else None
-        if detail is None:
+        if check is None:
             self._last[dec.name] = dec
-        return detail
+            return None
+        self._against = self._ref(dec.name, dec.timestamp)
+        if self._against is not None or not self.confirm or dec.name not in CONFIRMED:
+            detail = self._judge(check(dec))
+            if detail is None:
+                self._last[dec.name] = dec
+            return detail
+        return self._confirm(dec, check)
 
-    def _judge(self, tests: Iterable[Test]) -> str | None:
+    def _confirm(self, dec: Decoded, check: Callable[[Decoded], Iterable[Test]]) -> str | None:
+        """`dec` has no fresh reference: held, or accepted when it agrees with the candidate."""
+        detail = self._judge(check(dec))  # the checks that need no history
+        if detail is not None:
+            return detail
+        candidate = self._candidate.pop(dec.name, None)
+        if candidate is not None and dec.timestamp - candidate.timestamp <= self._timeout[dec.name]:
+            self._against = candidate
+            if self._judge(check(dec), record=False) is None:
+                self._last[dec.name] = dec
+                return None
+        self._candidate[dec.name] = dec
+        return UNCONFIRMED
+
+    def _judge(self, tests: Iterable[Test], record: bool = True) -> str | None:
         worst: str | None = None
         for check, signal, observed, allowed in tests:
             usage = observed / allowed
-            if usage > self.peak.get(check, 0.0):
+            if record and usage > self.peak.get(check, 0.0):
                 self.peak[check] = usage
             if usage > 1.0 and worst is None:
                 worst = f"{check}: {signal} {observed:.4g} > {allowed:.4g}"
@@ -122,7 +156,7 @@ class Plausibility:
     def _rates(self, check: str, dec: Decoded, signals: tuple[str, ...],
                rate: float) -> list[Test]:
         """Change of each signal since the reference, against `rate * dt`."""
-        ref = self._ref(dec.name, dec.timestamp)
+        ref = self._against
         if ref is None:
             return []
         allowed = rate * self._dt(dec.name, ref, dec.timestamp)
@@ -160,7 +194,7 @@ class Plausibility:
     def _position(self, dec: Decoded, signal: str, metres_per_unit: float) -> list[Test]:
         """A coordinate's move since the last fix against the odometry distance."""
         now = dec.timestamp
-        ref, speed = self._ref(dec.name, now), self._odometry(now)
+        ref, speed = self._against, self._odometry(now)
         if ref is None or speed is None:
             return []
         moved = abs(dec.values[signal] - ref.values[signal]) * metres_per_unit
@@ -177,7 +211,7 @@ class Plausibility:
 
     def _clock(self, dec: Decoded, signal: str, modulo: float) -> list[Test]:
         """The logger's clock advances by the elapsed receive time."""
-        ref = self._ref(dec.name, dec.timestamp)
+        ref = self._against
         if ref is None:
             return []
         ticked = (dec.values[signal] - ref.values[signal] + modulo / 2) % modulo - modulo / 2

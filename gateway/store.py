@@ -54,7 +54,7 @@ class LatestValueStore:
             if isinstance(result, Decoded):
                 self._latest[result.name] = Sample(result, rx_time, now)
                 self._seq[result.name] = self._seq.get(result.name, 0) + 1
-            elif result.name is not None:
+            elif result.name is not None and result.kind is not FrameError.UNCONFIRMED:
                 self._bad[result.name] = result.kind
             return result
 

@@ -46,6 +46,12 @@ class FrameError(enum.Enum):
     OUT_OF_RANGE = "out_of_range"
     NOT_DATA = "not_data"
     IMPLAUSIBLE = "implausible"
+    # not a bad frame: a first frame after its input went stale, held until the next agrees
+    UNCONFIRMED = "unconfirmed"
+
+
+# what a plausibility check returns for a frame it holds (`gateway.plausibility`)
+UNCONFIRMED_DETAIL = "unconfirmed: held until the next frame agrees"
 
 
 @dataclass(frozen=True)
@@ -210,10 +216,13 @@ class Codec:
 
 @dataclass
 class RxStats:
-    """Per-class counts of bad frames and the count of good ones."""
+    """Per-class counts of bad frames, the count of good ones and of held (unconfirmed)
+    ones."""
 
     good: int = 0
-    bad: dict[FrameError, int] = field(default_factory=lambda: dict.fromkeys(FrameError, 0))
+    bad: dict[FrameError, int] = field(default_factory=lambda: dict.fromkeys(
+        (k for k in FrameError if k is not FrameError.UNCONFIRMED), 0))
+    unconfirmed: int = 0
 
     @property
     def bad_total(self) -> int:
@@ -225,8 +234,9 @@ class RxChecker:
     """Receive path checks: the codec's checks plus alive-counter supervision and counts.
 
     `plausible(decoded)`, when given, is the last check of a frame that passed all others:
-    None to accept it, else the reason it is implausible (`FrameError.IMPLAUSIBLE`; see
-    `gateway.plausibility`)."""
+    None to accept it, `UNCONFIRMED_DETAIL` to hold it (`FrameError.UNCONFIRMED`: neither
+    stored nor counted as bad), else the reason it is implausible (`FrameError.IMPLAUSIBLE`;
+    see `gateway.plausibility`)."""
 
     def __init__(self, codec: Codec, log_interval_s: float = 5.0,
                  plausible: Callable[[Decoded], str | None] | None = None) -> None:
@@ -255,8 +265,12 @@ class RxChecker:
                 detail = f"check error: {exc}"
             if detail is not None:
                 fid = self.codec.table.by_name[result.name].frame_id
-                result = BadFrame(FrameError.IMPLAUSIBLE, fid, result.name, detail, now)
-        if isinstance(result, BadFrame):
+                kind = (FrameError.UNCONFIRMED if detail == UNCONFIRMED_DETAIL
+                        else FrameError.IMPLAUSIBLE)
+                result = BadFrame(kind, fid, result.name, detail, now)
+        if isinstance(result, BadFrame) and result.kind is FrameError.UNCONFIRMED:
+            self.stats.unconfirmed += 1
+        elif isinstance(result, BadFrame):
             self.stats.bad[result.kind] += 1
             self._rlog.warning(result.kind.value, "bad frame", kind=result.kind.value,
                                id=f"0x{result.frame_id:X}", detail=result.detail,

@@ -194,7 +194,7 @@ def test_checker_counts_and_logs_every_class(caplog: pytest.LogCaptureFixture) -
     rx.check(raw_frame(TQ_ID, bytes(3)), 0.0)
     assert rx.stats.good == 1 and rx.stats.bad_total == 2
     assert rx.stats.bad[FrameError.UNKNOWN_ID] == 1 and rx.stats.bad[FrameError.WRONG_DLC] == 1
-    assert set(rx.stats.bad) == set(FrameError)
+    assert set(rx.stats.bad) == set(FrameError) - {FrameError.UNCONFIRMED}  # held, not bad
     assert [(r.name, r.levelno, r.getMessage()) for r in caplog.records] == [
         ("quadgw.codec", logging.WARNING, "bad frame kind=unknown_id id=0x7FF detail=\"id 0x7FF\""
          " count=1"),

@@ -34,7 +34,8 @@ def test_frame_error_values_are_the_log_keys() -> None:
     assert {e.name: e.value for e in FrameError} == {
         "UNKNOWN_ID": "unknown_id", "WRONG_DLC": "wrong_dlc", "BAD_CRC": "bad_crc",
         "COUNTER_REPEATED": "counter_repeated", "COUNTER_JUMPED": "counter_jumped",
-        "OUT_OF_RANGE": "out_of_range", "NOT_DATA": "not_data", "IMPLAUSIBLE": "implausible"}
+        "OUT_OF_RANGE": "out_of_range", "NOT_DATA": "not_data", "IMPLAUSIBLE": "implausible",
+        "UNCONFIRMED": "unconfirmed"}
 
 
 def test_records_are_frozen() -> None:

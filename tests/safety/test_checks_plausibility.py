@@ -17,6 +17,7 @@ from gateway.plausibility import (
     KNOT_M_S,
     MINUTE_M,
     TRAVELS,
+    UNCONFIRMED,
     WHEELS,
     Geometry,
     Plausibility,
@@ -40,8 +41,10 @@ unit = st.floats(0.0, IN)
 over = st.floats(OUT, 50.0)
 
 
-def _p(cfg: PlausibilityConfig = CFG) -> Plausibility:
-    return Plausibility(cfg, GEO, TABLE)
+def _p(cfg: PlausibilityConfig = CFG, confirm: bool = False) -> Plausibility:
+    """The checks; without `confirm` a first frame is accepted at once (the thresholds'
+    tests), with it a first frame is held until a second agrees."""
+    return Plausibility(cfg, GEO, TABLE, confirm=confirm)
 
 
 def _wheels(w: float | tuple[float, float, float, float], t: float) -> Decoded:
@@ -339,12 +342,14 @@ def test_an_implausible_frame_is_a_counted_bad_frame_and_is_not_stored() -> None
 
 
 def test_a_stream_of_implausible_frames_leaves_the_input_stale() -> None:
-    """A wheel-speed frame at 30 rad/s, then a stream jumping to 100 every period: the
-    stored value ages past its timeout (the loop sees the input missing), then the first
-    frame after the timeout is accepted as a first one."""
+    """Wheel speeds at 30 rad/s, then a stream jumping to 100 every period: the stored
+    value ages past its timeout (the loop sees the input missing); after the timeout the
+    first frame is held and the second, agreeing with it, is accepted."""
     store = LatestValueStore(rx_checker(load_config(), CODEC))
     jump = dict.fromkeys(WHEELS, 100.0)
-    assert isinstance(store.put(frame("WheelSpeeds", dict.fromkeys(WHEELS, 30.0)), 0.0), Decoded)
+    steady = frame("WheelSpeeds", dict.fromkeys(WHEELS, 30.0))
+    assert store.put(steady, -PERIOD).kind is FrameError.UNCONFIRMED  # type: ignore[union-attr]
+    assert isinstance(store.put(steady, 0.0), Decoded)
     k = 1
     while k * PERIOD <= TIMEOUT + 1e-9:
         res = store.put(frame("WheelSpeeds", jump), k * PERIOD)
@@ -353,8 +358,64 @@ def test_a_stream_of_implausible_frames_leaves_the_input_stale() -> None:
     assert k - 1 == round(TIMEOUT / PERIOD)
     assert not store.fresh("WheelSpeeds", (k - 1) * PERIOD + 1e-6)  # stale: zero correction
     assert store.get("WheelSpeeds").decoded.values["WheelSpeedFL"] == 30.0  # type: ignore[union-attr]
-    res = store.put(frame("WheelSpeeds", jump), k * PERIOD)
-    assert isinstance(res, Decoded) and store.fresh("WheelSpeeds", k * PERIOD)
+    held = store.put(frame("WheelSpeeds", jump), k * PERIOD)
+    assert isinstance(held, BadFrame) and held.kind is FrameError.UNCONFIRMED
+    assert not store.fresh("WheelSpeeds", k * PERIOD)
+    res = store.put(frame("WheelSpeeds", jump), (k + 1) * PERIOD)
+    assert isinstance(res, Decoded) and store.fresh("WheelSpeeds", (k + 1) * PERIOD)
+
+
+# ---- a first frame is held until a second agrees ----------------------------------------
+
+def test_a_first_frame_is_held_not_bad_and_the_next_agreeing_one_is_accepted() -> None:
+    cfg = load_config()
+    store = LatestValueStore(rx_checker(cfg, CODEC))
+    for name in ("WheelSpeeds", "SuspensionTravel"):
+        held = store.put(frame(name), 0.0)
+        assert isinstance(held, BadFrame) and held.kind is FrameError.UNCONFIRMED
+        assert held.detail == UNCONFIRMED and store.get(name) is None
+    assert store.take_bad() == {}  # not a bad frame: no fault bit
+    stats = store.checker.stats
+    assert stats.unconfirmed == 2 and stats.bad_total == 0 and stats.good == 0
+    for name in ("WheelSpeeds", "SuspensionTravel"):
+        assert isinstance(store.put(frame(name), PERIOD), Decoded)
+    # IMU_Accel has no history check: accepted at once
+    assert isinstance(store.put(frame("IMU_Accel", _imu_frame(1.0)), 0.0), Decoded)
+    assert stats.unconfirmed == 2 and stats.good == 3
+
+
+@given(st.lists(st.floats(-150.0, 150.0), min_size=4, max_size=4), st.floats(-50.0, 50.0))
+def test_a_random_frame_after_an_outage_never_reaches_the_store(noise: list[float],
+                                                                 w: float) -> None:
+    """The input went stale (frames lost); a random wheel-speed frame arrives, then the
+    genuine stream resumes: the random frame is never stored, the genuine one is from its
+    second frame on (the random candidate disagrees with it unless it is itself
+    consistent with the stream)."""
+    p = _p(replace(CFG, wheel_spread_m_s=400.0), confirm=True)
+    t0 = 1.0
+    random = Decoded("WheelSpeeds", dict(zip(WHEELS, noise, strict=True)), t0)
+    genuine = [_wheels(w, t0 + k * PERIOD) for k in (1, 2, 3)]
+    outcomes = [p(d) for d in (random, *genuine)]
+    assert outcomes[0] == UNCONFIRMED
+    agrees = all(abs(a - b) <= CFG.wheel_accel_max_rad_s2 * PERIOD
+                 for a, b in zip(noise, genuine[0].values.values(), strict=True))
+    assert outcomes[1] == (None if agrees else UNCONFIRMED)
+    assert outcomes[2] is None and outcomes[3] is None
+
+
+def test_a_candidate_is_dropped_after_its_timeout_and_absolute_checks_still_apply() -> None:
+    p = _p(confirm=True)
+    assert p(_wheels(30.0, 0.0)) == UNCONFIRMED
+    # the candidate is older than the timeout: the next frame is a new candidate
+    assert p(_wheels(30.0, TIMEOUT + 1e-6)) == UNCONFIRMED
+    assert p(_wheels(30.0, TIMEOUT + PERIOD)) is None
+    # with no fresh reference, a frame that fails a check needing no history is implausible
+    q = _p(confirm=True)
+    spread = dict(_wheels(30.0, 0.0).values)
+    spread["WheelSpeedFL"] += 30.0
+    detail = q(Decoded("WheelSpeeds", spread, 0.0))
+    assert detail is not None and detail.startswith("wheel_spread: WheelSpeedFL")
+    assert q(_wheels(30.0, PERIOD)) == UNCONFIRMED  # the rejected one was no candidate
 
 
 def test_a_failing_check_is_implausible_not_an_exception() -> None:

@@ -9,8 +9,9 @@ candump's recording of the bus, the daemon's log, its trace and its exit line:
   receive checks (plausibility included), and every frame others sent on the bus over the
   trace's span is in the trace or among the `rx_dropped` frames the kernel dropped;
 - a random flood frame on an unprotected input the control loop reads (wheel speeds,
-  suspension travel, the GPS fix: each checked against its own history) gets through the
-  checks only as the first frame after the input went stale (at most 1 % of them);
+  suspension travel, the GPS fix: each checked against its own history) never gets through
+  the checks, also where the input went stale (its first frame is held until a second
+  agrees); the daemon's `unconfirmed` count equals the replay's;
   IMU_Accel, bounded per axis only (and, like VBOX_2 and VBOX_TIME, not read by
   the control loop), passes only random frames inside its bounds;
 - a bad frame on an input the comfort function needs is a fault: GW_Status shows FAULT, the
@@ -493,14 +494,18 @@ def test_sigterm_zero_last_frame_and_complete_trace(bench: VcanBench) -> None:
                f"{stopped.get('implausible', -1):.0f}); flood frames that passed every check: "
                f"{dict(Counter(d.name for d in passed))} of "
                f"{ {s.name: flood_ids[s.frame_id] for s in bench.codec.table} }")
-    # the unprotected inputs the control loop reads, each checked against its history: a
-    # random frame gets through only as the first one after the input went stale (the
-    # kernel dropped the plant's frames under the flood, so there was no fresh reference to
-    # check it against): at most 1 % of the flood's frames on those ids
+    # the unprotected inputs the control loop reads, each checked against its history: none
+    # of the flood's random frames gets through (also where the kernel dropped the plant's
+    # frames under the flood and the input went stale: the first frame after that is held
+    # until the next agrees with it)
     assert set(READ) <= set(CHECKED)
     read = [(d.name, d.values) for d in passed if d.name in READ]
     n_read = sum(flood_ids[s.frame_id] for s in bench.codec.table if s.name in READ)
-    assert len(read) <= 0.01 * n_read, (len(read), n_read, read[:5])
+    bench.note(f"SIGTERM: {len(read)} of the flood's {n_read} random frames on the read "
+               f"inputs passed; {checker.stats.unconfirmed} frames held unconfirmed (daemon: "
+               f"{stopped.get('unconfirmed', -1):.0f})")
+    assert read == [], (len(read), n_read, read[:5])
+    assert stopped["unconfirmed"] == checker.stats.unconfirmed, stopped
     # IMU_Accel (bounds per axis only; the control loop does not read it): inside them
     p = cfg.plausibility
     assert all(abs(d.values["AccelLongitudinal"]) <= p.imu_longitudinal_max_m_s2
