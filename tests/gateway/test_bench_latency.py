@@ -14,7 +14,7 @@ import pytest
 from gateway import realtime
 from gateway.cli import main
 from gateway.config import load_config
-from gateway.tools.bench import _answered, bench_latency
+from gateway.tools.bench_latency import _answered, bench_latency
 
 KEYS = ("p50_ms", "p99_ms", "max_ms", "median_ms")
 
@@ -38,6 +38,33 @@ def test_latency_beside_the_echo() -> None:
     assert out["cycles"] > 100 and "latency_no_rt" not in out
     assert 0 <= out["stale_cycles"] < out["cycles"] / 10  # the plant sent all along
     assert out["realtime"]["policy"] == "other" and out["realtime"]["listener_policy"] == "other"
+    assert out["plant"] == "process"  # the plant in a process of its own, gone after the run
+    assert not [c for c in _children() if "plant_main" in c]
+
+
+def _children() -> list[str]:
+    """The command lines of this process's children."""
+    me, out = os.getpid(), []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            if ppid == me:
+                with open(f"/proc/{pid}/cmdline", "rb") as f:
+                    out.append(f.read().decode(errors="replace"))
+        except OSError:
+            continue
+    return out
+
+
+def test_without_a_multicast_bus_the_plant_runs_as_a_thread(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from gateway.tools import bench_latency as bl
+
+    monkeypatch.setattr(bl, "MULTICAST_GROUP", "no-such-group.invalid")
+    out = bench_latency(_passive(), duration=1.6)
+    assert out["plant"] == "thread" and out["cycles"] > 100
+    _check_stats(out["latency"])
 
 
 def test_hog_measures_with_and_without_the_real_time_settings() -> None:
@@ -67,7 +94,7 @@ def test_bad_arguments_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str
 
 
 def test_hogs_run_at_normal_priority_and_end_with_the_run() -> None:
-    from gateway.tools.bench import _Hogs
+    from gateway.tools.bench_latency import _Hogs
 
     with _Hogs(2) as hogs:
         time.sleep(0.3)
