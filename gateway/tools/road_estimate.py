@@ -37,6 +37,7 @@ class InversionTuning:
     body_highpass_hz: float = 0.3     # high-pass of the body's integrated motion
     pitch_cutoff_hz: float = 2.0      # low-pass of the gravity-seen pitch estimate
     travel_noise_m: float = 0.2e-3    # 1 sigma, for the uncertainty
+    contact_share: float = 0.2        # below this share of its static load a tyre is airborne
     accel_noise_m_s2: float = 0.02
 
 
@@ -47,6 +48,7 @@ class CornerRoad:
     time: FloatArray
     w: FloatArray
     w_sigma: FloatArray
+    contact: NDArray[np.bool_]  # the tyre on the road (an airborne wheel does not see it)
 
 
 def corner_offsets(m: ModelParams) -> FloatArray:
@@ -101,9 +103,17 @@ def invert_lap(time: FloatArray, travel_m: FloatArray, accel_vertical: FloatArra
     z_b, theta = double_integral(heave_acc), double_integral(pitch_acc)
     acc_corner = heave_acc[:, None] + lx[None, :] * pitch_acc[:, None]
     z_corner = z_b[:, None] + lx[None, :] * theta[:, None]
-    w = z_corner + trs + (m_u * (acc_corner + acc_t) + f_s) / kr        # eqs 10-11
+    f_tyre = m_u * (acc_corner + acc_t) + f_s                           # eq 10
+    w = z_corner + trs + f_tyre / kr                                    # eq 11
+    # eq 11 holds only with the tyre on the road: a lighter one (the filtered force, one
+    # frame either side) is airborne and its w only an upper bound of the road
+    fz0 = 0.5 * m.mass_total * m.gravity * np.array([*[m.cg_to_rear] * 2, *[m.cg_to_front] * 2]
+                                                    ) / m.wheelbase
+    air = f_tyre + fz0 < tune.contact_share * fz0
+    air[1:] |= air[:-1].copy()
+    air[:-1] |= air[1:].copy()
     # first-order uncertainty: travel noise through the tyre term and its derivatives
     gain = 1.0 + (kz + cz / dt * np.sqrt(2.0) + m_u * np.sqrt(6.0) / dt**2) / kr
     noise = tune.travel_noise_m * gain * np.sqrt(tune.travel_cutoff_hz * 2.0 * dt)
     sigma = np.broadcast_to(noise, w.shape) + 0.0 * w
-    return CornerRoad(np.asarray(time, dtype=np.float64), w, sigma)
+    return CornerRoad(np.asarray(time, dtype=np.float64), w, sigma, ~air)

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.ndimage import uniform_filter1d
 
 from gateway.common.envelope import EnvelopeParams, envelope
@@ -45,13 +46,43 @@ class SurveyResult:
     notes: list[str]
 
 
-def deenvelope(s: FloatArray, w: FloatArray, env: EnvelopeParams,
-               iterations: int = 8) -> FloatArray:
-    """Raw heights z whose envelope (eqs 1-4) is `w`: fixed point z += w - envelope(z)."""
+def deenvelope(s: FloatArray, w: FloatArray, env: EnvelopeParams, iterations: int = 8,
+               free: NDArray[np.bool_] | None = None) -> FloatArray:
+    """Raw heights z whose envelope (eqs 1-4) is `w`: fixed point z += w - envelope(z).
+
+    At the `free` stations (no tyre touched the road there) the raw road is put at the
+    lower of the heights either side, and the envelope of the neighbouring road (the cams
+    reaching over it) gives the effective height there."""
     z = w.copy()
+    fit = np.ones(w.size, dtype=bool) if free is None else ~free
+    if free is not None:
+        for a, b in _runs(free):
+            z[a:b] = min(w[max(a - 1, 0)], w[min(b, w.size - 1)])
     for _ in range(iterations):
-        z = z + (w - envelope(s, z, env)[0])
+        z = z + np.where(fit, w - envelope(s, z, env)[0], 0.0)
     return z
+
+
+def _runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
+    """[start, end) of each run of True in `mask`."""
+    d = np.diff(np.r_[0, mask.astype(np.int8), 0])
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(),
+                    strict=True))
+
+
+def _bridge_airborne(grid: FloatArray, covered: NDArray[np.bool_], upper: FloatArray,
+                     w: FloatArray, sig: FloatArray) -> NDArray[np.bool_]:
+    """Stations only airborne tyres passed (between covered ones): `w` there is the line
+    between its ends (below the tyres' path), `sig` the gap up to that path (in place)."""
+    bridge: NDArray[np.bool_] = ~covered & np.isfinite(upper)
+    for a, b in _runs(bridge):
+        if a == 0 or b == grid.size or not (covered[a - 1] and covered[b]):
+            bridge[a:b] = False
+            continue
+        line = np.interp(grid[a:b], grid[[a - 1, b]], w[[a - 1, b]])
+        w[a:b] = np.minimum(line, upper[a:b])
+        sig[a:b] = np.maximum(np.maximum(upper[a:b] - w[a:b], 0.0), sig[[a - 1, b]].max())
+    return bridge
 
 
 def _highpass(s: FloatArray, z: FloatArray, wavelength_m: float) -> FloatArray:
@@ -82,28 +113,38 @@ def survey(traces: list[DecodedTrace], env: EnvelopeParams, m: ModelParams | Non
         lap_stations(lap, path, max_lateral_m, max_gap_s)
         notes += [f"{lap.name}: {n}" for n in lap.notes]
     grid = path.station
+    ds_m = float(grid[1] - grid[0])
     lx = corner_offsets(m)
     tracks_z: list[FloatArray] = []
     tracks_sig: list[FloatArray] = []
     lap_heights: list[tuple[FloatArray, FloatArray]] = []
     per_lap: list[list[FloatArray]] = [[np.full(grid.size, np.nan)] * 2 for _ in laps]
+    bridges: list[NDArray[np.bool_]] = []
     for side, corners in enumerate(TRACKS):
         num = np.zeros(grid.size)
         den = np.zeros(grid.size)
+        upper = np.full(grid.size, np.inf)  # an airborne tyre is above the road
         samples: list[FloatArray] = []
         for li, lap in enumerate(laps):
             lap_mean = np.zeros(grid.size)
             lap_n = np.zeros(grid.size)
             for k in corners:
                 sk = lap.station + lx[k]
-                ok = lap.usable & np.r_[True, np.diff(sk) > 1e-4]
+                mono = lap.usable & np.r_[True, np.diff(sk) > 1e-4]
+                ok = mono & lap.road.contact[:, k]
                 if ok.sum() < 2:
                     continue
                 w = np.interp(grid, sk[ok], lap.road.w[ok, k], left=np.nan, right=np.nan)
                 inside = np.isfinite(w)
-                # a stretch the lap did not use (gap, off route) stays uncovered
+                # a stretch the lap did not use (gap, off route, airborne) stays uncovered
                 used = np.interp(grid, sk, ok.astype(float), left=0.0, right=0.0) > 0.999
                 inside &= used
+                air = mono & ~lap.road.contact[:, k]
+                if air.any():
+                    flown = np.interp(grid, sk[mono], air[mono].astype(float),
+                                      left=0.0, right=0.0) > 0.0
+                    w_air = np.interp(grid, sk[mono], lap.road.w[mono, k])
+                    upper[flown] = np.minimum(upper[flown], w_air[flown])
                 var = float(np.mean(lap.road.w_sigma[ok, k])) ** 2
                 num[inside] += w[inside] / var
                 den[inside] += 1.0 / var
@@ -115,18 +156,25 @@ def survey(traces: list[DecodedTrace], env: EnvelopeParams, m: ModelParams | Non
         covered = den > 0
         if not covered.any():
             raise SurveyError("no lap gave a usable stretch of road")
-        lo, hi = np.flatnonzero(covered)[[0, -1]]
-        inner = ~covered[lo:hi + 1]
-        if inner.any():
-            i = int(np.argmax(inner)) + lo
-            raise SurveyError(f"station {grid[i]:.1f} m is covered by no lap (GPS gap or off "
-                              f"the route in every lap): record another lap over it")
         w_avg = np.where(covered, num / np.where(covered, den, 1.0), 0.0)
         spread = np.nanstd(np.array(samples), axis=0) if len(samples) > 1 \
             else np.zeros(grid.size)
         n_cov = np.sum(np.isfinite(np.array(samples)), axis=0)
         sig = np.sqrt(1.0 / np.where(covered, den, 1.0)
                       + np.nan_to_num(spread) ** 2 / np.maximum(n_cov, 1))
+        bridge = _bridge_airborne(grid, covered, upper, w_avg, sig)
+        if bridge.any():
+            for li in range(len(laps)):
+                per_lap[li][side][bridge] = w_avg[bridge]
+            notes.append(f"{ds_m * bridge.sum():.2f} m of the {('left', 'right')[side]} "
+                         f"track under airborne tyres in every lap: bridged, marked uncertain")
+        lo, hi = np.flatnonzero(covered | bridge)[[0, -1]]
+        inner = ~(covered | bridge)[lo:hi + 1]
+        if inner.any():
+            i = int(np.argmax(inner)) + lo
+            raise SurveyError(f"station {grid[i]:.1f} m is covered by no lap (GPS gap or off "
+                              f"the route in every lap): record another lap over it")
+        bridges.append(bridge)
         tracks_z.append(w_avg)
         tracks_sig.append(sig)
     # keep the stations every track covers
@@ -144,7 +192,7 @@ def survey(traces: list[DecodedTrace], env: EnvelopeParams, m: ModelParams | Non
     zs = []
     for side in range(2):
         w = _highpass(s, tracks_z[side][keep], max_wavelength_m)
-        zs.append(deenvelope(s, w, env))
+        zs.append(deenvelope(s, w, env, free=bridges[side][keep]))
         for li in range(len(laps)):
             raw = per_lap[li][side][keep]
             lap_heights.append((s, raw - np.nanmean(raw) + np.mean(w)))
