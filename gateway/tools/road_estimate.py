@@ -13,7 +13,9 @@ force, corrected for the pitch seen through gravity) and pitch acceleration (the
 balance of eq 5's suspension forces, the load transfer of the bushing forces at hub height
 and the drive reaction), high-passed: there is no absolute vertical reference on the car,
 so the height datum and the wavelengths longer than the survey's cut-off are not
-observable and are left out of the result.
+observable and are left out of the result. The travels are differentiated in the frequency
+domain (a wheel hop is near a sixth of the 100 Hz frame rate). Where the tyre force falls
+near zero the tyre is airborne: its w there is only an upper bound of the road (`contact`).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ FloatArray = NDArray[np.float64]
 class InversionTuning:
     """Filters of the inversion (Hz)."""
 
-    travel_cutoff_hz: float = 20.0    # low-pass of the travels before differentiating
+    travel_cutoff_hz: float = 35.0    # low-pass of the travels (centre of its taper)
     body_highpass_hz: float = 0.3     # high-pass of the body's integrated motion
     pitch_cutoff_hz: float = 2.0      # low-pass of the gravity-seen pitch estimate
     travel_noise_m: float = 0.2e-3    # 1 sigma, for the uncertainty
@@ -61,6 +63,26 @@ def _per_corner(front: float, rear: float) -> FloatArray:
     return np.array([front, front, rear, rear])
 
 
+def spectral_derivatives(x: FloatArray, dt: float, cutoff_hz: float
+                         ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """x (n, k) low-passed and its first two time derivatives, differentiated in the
+    frequency domain (central differences of 100 Hz samples lose a quarter of a 15 Hz
+    wheel hop's acceleration). The low-pass is flat to 0.75 `cutoff_hz` with a cosine
+    taper to 1.25 `cutoff_hz` (at most the Nyquist frequency); the signal is mirrored at
+    its ends so that it is continuous when taken as periodic."""
+    n = x.shape[0]
+    ext = np.concatenate([x, x[::-1]], axis=0)
+    f = np.fft.rfftfreq(2 * n, dt)
+    hi = min(1.25 * cutoff_hz, 0.5 / dt)
+    lo = min(0.75 * cutoff_hz, 0.8 * hi)
+    taper = np.clip((hi - f) / (hi - lo), 0.0, 1.0)
+    gain = (np.sin(0.5 * np.pi * taper) ** 2)[:, None]
+    spec = np.fft.rfft(ext, axis=0) * gain
+    jw = (2j * np.pi * f)[:, None]
+    out = [np.fft.irfft(spec * jw**p, 2 * n, axis=0)[:n] for p in range(3)]
+    return out[0], out[1], out[2]
+
+
 def invert_lap(time: FloatArray, travel_m: FloatArray, accel_vertical: FloatArray,
                accel_long: FloatArray, drive_torque: FloatArray, wheel_accel: FloatArray,
                m: ModelParams | None = None, tune: InversionTuning | None = None
@@ -83,10 +105,7 @@ def invert_lap(time: FloatArray, travel_m: FloatArray, accel_vertical: FloatArra
     kz = _per_corner(m.susp_stiffness_front, m.susp_stiffness_rear)
     cz = _per_corner(m.susp_damping_front, m.susp_damping_rear)
     kr = _per_corner(m.tyre_radial_stiffness_front, m.tyre_radial_stiffness_rear)
-    lp = butter(2, min(tune.travel_cutoff_hz, 0.45 * fs_hz), fs=fs_hz, output="sos")
-    trs = sosfiltfilt(lp, travel_m, axis=0)
-    rate = np.gradient(trs, dt, axis=0)
-    acc_t = np.gradient(rate, dt, axis=0)
+    trs, rate, acc_t = spectral_derivatives(travel_m, dt, tune.travel_cutoff_hz)
     f_s = kz * trs + cz * rate                                          # eqs 6-7
     h_arm = m.cg_height - 0.5 * (m.radius_front + m.radius_rear)
     pitch = sosfiltfilt(butter(2, tune.pitch_cutoff_hz, fs=fs_hz, output="sos"),
@@ -104,14 +123,13 @@ def invert_lap(time: FloatArray, travel_m: FloatArray, accel_vertical: FloatArra
     acc_corner = heave_acc[:, None] + lx[None, :] * pitch_acc[:, None]
     z_corner = z_b[:, None] + lx[None, :] * theta[:, None]
     f_tyre = m_u * (acc_corner + acc_t) + f_s                           # eq 10
-    w = z_corner + trs + f_tyre / kr                                    # eq 11
-    # eq 11 holds only with the tyre on the road: a lighter one (the filtered force, one
-    # frame either side) is airborne and its w only an upper bound of the road
     fz0 = 0.5 * m.mass_total * m.gravity * np.array([*[m.cg_to_rear] * 2, *[m.cg_to_front] * 2]
                                                     ) / m.wheelbase
+    defl = f_tyre / kr
+    w = z_corner + trs + defl                                           # eq 11, flat road
+    # eq 11 holds only with the tyre on the road: a lighter one (the filtered force, one
+    # frame either side) is airborne and its w only an upper bound of the road
     air = f_tyre + fz0 < tune.contact_share * fz0
-    air[1:] |= air[:-1].copy()
-    air[:-1] |= air[1:].copy()
     # first-order uncertainty: travel noise through the tyre term and its derivatives
     gain = 1.0 + (kz + cz / dt * np.sqrt(2.0) + m_u * np.sqrt(6.0) / dt**2) / kr
     noise = tune.travel_noise_m * gain * np.sqrt(tune.travel_cutoff_hz * 2.0 * dt)

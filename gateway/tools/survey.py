@@ -3,11 +3,14 @@
 From recorded passive laps: the route's path from the first lap's GPS fixes, each lap
 placed on it by GPS and odometry (`gateway.tools.survey_laps`), the effective road under
 each tyre by inverting the vertical dynamics (`gateway.tools.road_estimate`), front and
-rear wheels of each track and every lap averaged on the map's stations, the average
-turned back into raw heights whose tandem-cam envelope (seed eqs 1-4, as the preview
-applies it) is the measured effective road, and the wavelengths longer than
-`--max-wavelength-m` removed (there is no absolute vertical reference on the car). The
-CSV is what `route.map` reads, with the uncertainty per station as its `z_sigma_m` column.
+rear wheels of each track and every lap averaged on the map's stations (an airborne tyre
+does not see the road: a stretch only airborne tyres passed is bridged below their path
+and marked uncertain), the average smoothed over about the distance between two travel
+frames (`--smooth-m`), turned back into raw heights whose tandem-cam envelope (seed eqs
+1-4, as the preview applies it) is the measured effective road, and the wavelengths
+longer than `--max-wavelength-m` removed (there is no absolute vertical reference on the
+car). The CSV is what `route.map` reads, with the uncertainty per station as its
+`z_sigma_m` column.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import uniform_filter1d
+from scipy.ndimage import gaussian_filter1d, uniform_filter1d
 
 from gateway.common.envelope import EnvelopeParams, envelope
 from gateway.common.route import COLUMNS, SIGMA_COLUMN, RouteMap
@@ -33,6 +36,9 @@ from nmpc.model import ModelParams
 
 FloatArray = np.ndarray
 TRACKS = ((0, 2), (1, 3))  # left: FL, RL; right: FR, RR
+# the average's smoothing (1 sigma) as a share of the distance between two travel frames of
+# a lap: a lap samples the road only that often, and the map's noise is the preview's slope
+SMOOTH_SHARE = 0.7
 
 
 @dataclass
@@ -44,6 +50,7 @@ class SurveyResult:
     laps: list[Lap]
     lap_heights: list[tuple[FloatArray, FloatArray]]
     notes: list[str]
+    smooth_m: float = 0.0
 
 
 def deenvelope(s: FloatArray, w: FloatArray, env: EnvelopeParams, iterations: int = 8,
@@ -95,8 +102,9 @@ def _highpass(s: FloatArray, z: FloatArray, wavelength_m: float) -> FloatArray:
 def survey(traces: list[DecodedTrace], env: EnvelopeParams, m: ModelParams | None = None,
            spacing_m: float = 0.02, gps_latency_s: float = 0.02, max_lateral_m: float = 2.0,
            max_gap_s: float = 0.5, max_wavelength_m: float = 10.0, min_solution_type: int = 3,
-           min_satellites: int = 5) -> SurveyResult:
-    """Survey a route from passive laps (see the module docstring)."""
+           min_satellites: int = 5, smooth_m: float | None = None) -> SurveyResult:
+    """Survey a route from passive laps (see the module docstring); `smooth_m` None:
+    SMOOTH_SHARE of the distance the car covers between two travel frames."""
     m = m or ModelParams()
     if not traces:
         raise SurveyError("no trace given")
@@ -114,6 +122,10 @@ def survey(traces: list[DecodedTrace], env: EnvelopeParams, m: ModelParams | Non
         notes += [f"{lap.name}: {n}" for n in lap.notes]
     grid = path.station
     ds_m = float(grid[1] - grid[0])
+    step = [float(np.median(np.diff(lp.station[lp.usable]))) for lp in laps
+            if lp.usable.sum() > 2]
+    smooth = SMOOTH_SHARE * float(np.median(step)) if smooth_m is None and step \
+        else float(smooth_m or 0.0)
     lx = corner_offsets(m)
     tracks_z: list[FloatArray] = []
     tracks_sig: list[FloatArray] = []
@@ -157,9 +169,11 @@ def survey(traces: list[DecodedTrace], env: EnvelopeParams, m: ModelParams | Non
         if not covered.any():
             raise SurveyError("no lap gave a usable stretch of road")
         w_avg = np.where(covered, num / np.where(covered, den, 1.0), 0.0)
-        spread = np.nanstd(np.array(samples), axis=0) if len(samples) > 1 \
-            else np.zeros(grid.size)
-        n_cov = np.sum(np.isfinite(np.array(samples)), axis=0)
+        stack = np.array(samples)
+        n_cov = np.sum(np.isfinite(stack), axis=0)
+        spread = np.zeros(grid.size)
+        several = n_cov > 1
+        spread[several] = np.nanstd(stack[:, several], axis=0)
         sig = np.sqrt(1.0 / np.where(covered, den, 1.0)
                       + np.nan_to_num(spread) ** 2 / np.maximum(n_cov, 1))
         bridge = _bridge_airborne(grid, covered, upper, w_avg, sig)
@@ -191,7 +205,9 @@ def survey(traces: list[DecodedTrace], env: EnvelopeParams, m: ModelParams | Non
     s = grid[keep]
     zs = []
     for side in range(2):
-        w = _highpass(s, tracks_z[side][keep], max_wavelength_m)
+        w_s = gaussian_filter1d(tracks_z[side][keep], max(smooth / ds_m, 1e-6),
+                                mode="nearest")
+        w = _highpass(s, w_s, max_wavelength_m)
         zs.append(deenvelope(s, w, env, free=bridges[side][keep]))
         for li in range(len(laps)):
             raw = per_lap[li][side][keep]
@@ -199,7 +215,7 @@ def survey(traces: list[DecodedTrace], env: EnvelopeParams, m: ModelParams | Non
     sigma = np.maximum(tracks_sig[0][keep], tracks_sig[1][keep])
     route = RouteMap(s - s[0], path.east[keep], path.north[keep], zs[0], zs[1],
                      base[0], base[1], source="survey")
-    return SurveyResult(route, sigma, laps, lap_heights, notes)
+    return SurveyResult(route, sigma, laps, lap_heights, notes, smooth)
 
 
 def save_survey(res: SurveyResult, path: Path) -> None:
@@ -223,6 +239,7 @@ def summary(res: SurveyResult) -> dict[str, Any]:
             "height_range_mm": {"left": round(1e3 * float(np.ptp(r.z_left)), 2),
                                 "right": round(1e3 * float(np.ptp(r.z_right)), 2)},
             "mean_uncertainty_mm": round(1e3 * float(np.mean(res.sigma)), 3),
+            "smooth_m": round(res.smooth_m, 4),
             "notes": res.notes}
 
 
@@ -266,6 +283,9 @@ def add_subparser(sub: Any) -> None:
     p.add_argument("--spacing-m", type=float, default=0.02, help="map spacing (default 0.02)")
     p.add_argument("--max-wavelength-m", type=float, default=10.0,
                    help="longest road wavelength kept (default 10)")
+    p.add_argument("--smooth-m", type=float, default=None, metavar="M",
+                   help="smoothing of the heights along the route, 1 sigma (default: 0.7 of "
+                        "the distance the car covers between two suspension frames)")
     p.add_argument("--max-gap-s", type=float, default=0.5,
                    help="a longer gap in the GPS fixes is not bridged (default 0.5)")
     p.set_defaults(func=_run)
@@ -279,12 +299,14 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError("--spacing-m", "", "in [0.001, 1]", args.spacing_m)
     if not args.max_wavelength_m > 4 * args.spacing_m:
         raise ConfigError("--max-wavelength-m", "", "above 4 spacings", args.max_wavelength_m)
+    if args.smooth_m is not None and not (0.0 <= args.smooth_m <= 1.0):
+        raise ConfigError("--smooth-m", "", "in [0, 1]", args.smooth_m)
     try:
         traces = [read_trace(t) for t in args.traces]
         res = survey(traces, cfg.controller.envelope, cfg.controller.model, args.spacing_m,
                      cfg.route.gps_latency_s, cfg.route.max_lateral_m, args.max_gap_s,
                      args.max_wavelength_m, cfg.route.min_solution_type,
-                     cfg.route.min_satellites)
+                     cfg.route.min_satellites, args.smooth_m)
         save_survey(res, Path(args.out))
         if args.plot:
             plot_survey(res, Path(args.plot))
