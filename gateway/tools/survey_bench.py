@@ -5,9 +5,10 @@ laps are surveyed (`gateway.tools.survey`), the map is placed on the true route 
 positions, and its enveloped heights (seed eqs 1-4, as the preview applies them) are
 compared with the true road's through the same filter, both with the wavelengths longer
 than the survey's cut-off removed and the height datum (one constant per map) taken out,
-over the scenario's event regions. Then zebra-bump-late-enable runs with the NMPC on the
-true map and on a surveyed one: `reduction_kept_pct` is the rms_acc_error reduction with
-the surveyed map as a percent of the reduction with the true map.
+over the scenario's event regions (`event_covered_pct`: how much of them the map covers).
+Then zebra-bump-late-enable runs with the NMPC on the true map and on a surveyed one:
+`reduction_kept_pct` is the rms_acc_error reduction with the surveyed map as a percent of
+the reduction with the true map.
 """
 
 from __future__ import annotations
@@ -59,6 +60,7 @@ def compare(surveyed: RouteMap, scenario: Any, cfg: GatewayConfig) -> dict[str, 
     s_t = surveyed.station + offset
     errs: list[float] = []
     lags: list[float] = []
+    wanted = covered = 0.0
     for side in (0, 1):
         z_true = true.heights(s_t)[side]
         w_true = _highpass(s_t, envelope(s_t, z_true, env)[0], WAVELENGTH_M)
@@ -66,8 +68,11 @@ def compare(surveyed: RouteMap, scenario: Any, cfg: GatewayConfig) -> dict[str, 
         w_map = envelope(surveyed.station, z_map, env)[0]
         for lo, hi in event_regions(scenario):
             sel = (s_t >= lo) & (s_t <= hi)
+            wanted += hi - lo
+            covered += max(min(hi, float(s_t[-1])) - max(lo, float(s_t[0])), 0.0)
             if sel.sum() < 10:
-                return {"height_rms_error_mm": float("nan"), "station_error_m": float("nan")}
+                return {"height_rms_error_mm": float("nan"), "station_error_m": float("nan"),
+                        "event_covered_pct": 0.0}
             e = w_map[sel] - w_true[sel]
             e = e - float(np.mean(w_map - w_true))  # the height datum of the map
             errs.append(float(np.sqrt(np.mean(e**2))))
@@ -77,7 +82,8 @@ def compare(surveyed: RouteMap, scenario: Any, cfg: GatewayConfig) -> dict[str, 
             cost = [np.mean((w_map[np.clip(idx + k, 0, s_t.size - 1)] - w_true[idx]
                              - np.mean(w_map - w_true)) ** 2) for k in shifts]
             lags.append(abs(float(shifts[int(np.argmin(cost))]) * ds))
-    return {"height_rms_error_mm": 1e3 * max(errs), "station_error_m": max(lags)}
+    return {"height_rms_error_mm": 1e3 * max(errs), "station_error_m": max(lags),
+            "event_covered_pct": 100.0 * covered / wanted}
 
 
 def bench_survey(cfg: GatewayConfig) -> dict[str, Any]:

@@ -10,13 +10,15 @@ import numpy as np
 import pytest
 
 from gateway.cli import main
+from gateway.common.envelope import envelope
 from gateway.common.route import RouteMap
 from gateway.config import load_config
 from gateway.safety import GwState
 from gateway.tools.analyze import DecodedTrace, analyze_trace, decode_frames
 from gateway.tools.lockstep import run_lockstep
+from gateway.tools.road_estimate import spectral_derivatives
 from gateway.tools.runs import scenario_event, vehicle_constants
-from gateway.tools.survey import save_survey, survey
+from gateway.tools.survey import deenvelope, save_survey, survey
 from gateway.tools.survey_bench import compare
 from gateway.tools.survey_laps import LAT, LON, SurveyError
 from gateway.trace import TraceRecorder
@@ -42,10 +44,58 @@ def test_survey_of_plant_laps_against_the_true_road(laps: list[DecodedTrace]) ->
     res = survey(laps, ENV, CFG.controller.model)
     fig = compare(res.route, sc, CFG)
     assert res.route.length_m > 30.0
-    # the bump is found where it is, and its enveloped height to within a centimetre
-    assert fig["station_error_m"] <= 0.2
-    assert fig["height_rms_error_mm"] < 10.0
+    assert fig["event_covered_pct"] == pytest.approx(100.0)
+    # the bump is found where it is, and its enveloped height to within 2.5 mm rms
+    assert fig["station_error_m"] <= 0.06
+    assert fig["height_rms_error_mm"] < 2.5
     assert np.all(res.sigma > 0.0)
+
+
+def test_airborne_tyres_leave_a_bridged_and_uncertain_stretch(
+        laps: list[DecodedTrace]) -> None:
+    sc = load_scenario("curve-bump")
+    res = survey(laps, ENV, CFG.controller.model)
+    # at 30 km/h the tyres leave the bump's far ramp: that stretch is marked, not measured
+    assert sum("airborne" in n for n in res.notes) == 2
+    probe = np.arange(0, res.route.station.size, 25)
+    lat, lon = res.route.to_latlon_min(res.route.east[probe], res.route.north[probe])
+    e, n = sc.route.from_latlon_min(lat, lon)
+    offset = float(np.median([sc.route.project(float(a), float(b))[0] for a, b
+                              in zip(e, n, strict=True)] - res.route.station[probe]))
+    s_true = res.route.station + offset
+    unsure = res.sigma > 5.0 * float(np.median(res.sigma))
+    assert unsure.any()
+    # the uncertain stations are on the bump's far side and nowhere else
+    assert np.all((s_true[unsure] > 45.0) & (s_true[unsure] < 45.8))
+
+
+def test_spectral_derivatives_keep_a_wheel_hop() -> None:
+    dt, f = 0.01, 15.0
+    t = np.arange(0.0, 4.0, dt)
+    x = np.sin(2 * np.pi * f * t)[:, None]
+    _, v, a = spectral_derivatives(x, dt, 35.0)
+    mid = slice(100, 300)
+    w = 2 * np.pi * f
+    assert np.max(np.abs(v[mid, 0] - w * np.cos(w * t[mid]))) < 0.03 * w
+    assert np.max(np.abs(a[mid, 0] + w**2 * x[mid, 0])) < 0.03 * w**2
+    # what central differences would have given: a quarter of the acceleration lost
+    a_cd = np.gradient(np.gradient(x[:, 0], dt), dt)
+    assert np.max(np.abs(a_cd[mid])) < 0.8 * w**2
+
+
+def test_deenvelope_leaves_free_stations_to_the_cams() -> None:
+    s = np.arange(0.0, 4.0, 0.01)
+    z = np.where((s > 1.8) & (s < 2.0), 0.03, 0.0)
+    w = envelope(s, z, ENV)[0]
+    free = (s > 2.05) & (s < 2.25)  # as if no tyre touched the road there
+    w_in = np.where(free, w + 0.01, w)  # what an airborne tyre would have read
+    z_map = deenvelope(s, w_in, ENV, free=free)
+    i = np.flatnonzero(free)
+    low = min(w_in[i[0] - 1], w_in[i[-1] + 1])  # the lower side: the road fell away
+    assert np.all(z_map[free] == pytest.approx(low, abs=1e-12))
+    w_map = envelope(s, z_map, ENV)[0]
+    assert np.sqrt(np.mean((w_map - w) ** 2)) < 1e-3
+    assert np.max(w_map[free] - w[free]) < 0.005
 
 
 def _without_fixes(trace: DecodedTrace, t0: float, t1: float) -> DecodedTrace:
