@@ -154,6 +154,8 @@ def test_cli_bad_input_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert main(["survey", str(bad), "--out", str(tmp_path / "r.csv")]) == 2
     assert "survey:" in capsys.readouterr().err
     assert main(["survey", str(bad), "--out", "x.csv", "--spacing-m", "0"]) == 2
+    assert main(["survey", str(bad), "--out", "x.csv", "--smooth-m", "-1"]) == 2
+    assert "--smooth-m" in capsys.readouterr().err
 
 
 def test_nmpc_localises_on_the_curve_and_beats_passive() -> None:
