@@ -2,8 +2,10 @@
 
 From recorded passive laps: the route's path from the first lap's GPS fixes, each lap
 placed on it by GPS and odometry (`gateway.tools.survey_laps`), the effective road under
-each tyre by inverting the vertical dynamics (`gateway.tools.road_estimate`), front and
-rear wheels of each track and every lap averaged on the map's stations (an airborne tyre
+each tyre by inverting the vertical dynamics (`gateway.tools.road_estimate`), the slow
+body pitch the inversion misses taken from the front and rear tyres on the same road
+(`tie_front_rear`), front and rear wheels of each track and every lap averaged on the
+map's stations (an airborne tyre
 does not see the road: a stretch only airborne tyres passed is bridged below their path
 and marked uncertain), the average smoothed over about the distance between two travel
 frames (`--smooth-m`), turned back into raw heights whose tandem-cam envelope (seed eqs
@@ -30,8 +32,15 @@ from gateway.common.envelope import EnvelopeParams, envelope
 from gateway.common.route import COLUMNS, SIGMA_COLUMN, RouteMap
 from gateway.common.schema import ConfigError
 from gateway.tools.analyze import AnalysisError, DecodedTrace, read_trace
-from gateway.tools.road_estimate import corner_offsets
-from gateway.tools.survey_laps import Lap, SurveyError, lap_from_trace, lap_stations, reference_path
+from gateway.tools.road_estimate import InversionTuning, corner_offsets
+from gateway.tools.survey_laps import (
+    Lap,
+    SurveyError,
+    lap_from_trace,
+    lap_stations,
+    reference_path,
+    tie_front_rear,
+)
 from nmpc.model import ModelParams
 
 FloatArray = np.ndarray
@@ -119,6 +128,7 @@ def survey(traces: list[DecodedTrace], env: EnvelopeParams, m: ModelParams | Non
     for lap in laps:
         lap.notes.pop(0)
         lap_stations(lap, path, max_lateral_m, max_gap_s)
+        tie_front_rear(lap, corner_offsets(m), InversionTuning().body_highpass_hz)
         notes += [f"{lap.name}: {n}" for n in lap.notes]
     grid = path.station
     ds_m = float(grid[1] - grid[0])

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.signal import butter, sosfiltfilt
 
 from gateway.common.route import RouteMap, latlon_min_to_enu
 from gateway.tools.analyze import DecodedTrace
@@ -146,3 +147,36 @@ def lap_stations(lap: Lap, path: RouteMap, max_lateral_m: float, max_gap_s: floa
     moving = np.gradient(lap.odometry, lap.time) > 1.0
     edge = (lap.time > lap.time[0] + EDGE_S) & (lap.time < lap.time[-1] - EDGE_S)
     lap.usable = usable & moving & edge
+
+
+def tie_front_rear(lap: Lap, lx: FloatArray, cutoff_hz: float) -> float:
+    """Correct the lap's slow pitch from its front and rear tyres on the same road.
+
+    The rear tyres roll the front tyres' road a wheelbase later; a slow body pitch the
+    inversion cannot see (high-passed at `cutoff_hz`: the squat under a long pull) shows
+    as a front-rear difference d = -(l_f p(t_f) + l_r p(t_r)) at the same station. The
+    pitch error p is that difference over the wheelbase, low-passed below `cutoff_hz`, and
+    every corner's road is corrected by its arm times it (in place). Returns the rms of
+    the correction at the front axle (m)."""
+    w, ok = lap.road.w, lap.road.contact
+    t, s = lap.time, lap.station
+    use = lap.usable & np.all(ok, axis=1)
+    mono = np.r_[True, np.diff(s) > 1e-4] & use
+    if mono.sum() < 10:
+        return 0.0
+    base = float(lx[0] - lx[2])
+    # the time the rear axle reaches each frame's front-axle station
+    t_rear = np.interp(s + base, s[mono], t[mono], left=np.nan, right=np.nan)
+    both = use & np.isfinite(t_rear)
+    if both.sum() < 10:
+        return 0.0
+    front = 0.5 * (w[:, 0] + w[:, 1])
+    rear = np.interp(t_rear[both], t, 0.5 * (w[:, 2] + w[:, 3]))
+    # at the middle of the two times (the pitch is slow over the wheelbase's passage)
+    t_mid = 0.5 * (t[both] + t_rear[both])
+    p = np.interp(t, t_mid, -(front[both] - rear) / base)
+    dt = float(np.median(np.diff(t)))
+    lp = butter(2, cutoff_hz, fs=1.0 / dt, output="sos")
+    p_slow = sosfiltfilt(lp, p)
+    lap.road.w[:] = w + p_slow[:, None] * lx[None, :]
+    return float(np.sqrt(np.mean((p_slow[use] * lx[0]) ** 2)))

@@ -16,11 +16,11 @@ from gateway.config import load_config
 from gateway.safety import GwState
 from gateway.tools.analyze import DecodedTrace, analyze_trace, decode_frames
 from gateway.tools.lockstep import run_lockstep
-from gateway.tools.road_estimate import spectral_derivatives
+from gateway.tools.road_estimate import CornerRoad, corner_offsets, spectral_derivatives
 from gateway.tools.runs import scenario_event, vehicle_constants
 from gateway.tools.survey import deenvelope, save_survey, survey
 from gateway.tools.survey_bench import compare
-from gateway.tools.survey_laps import LAT, LON, SurveyError
+from gateway.tools.survey_laps import LAT, LON, Lap, SurveyError, tie_front_rear
 from gateway.trace import TraceRecorder
 from sim.params import load_params
 from sim.scenario import build_scenario, load_scenario
@@ -176,3 +176,27 @@ def test_nmpc_localises_on_the_curve_and_beats_passive() -> None:
     on_bend = [r for r in recs if 32.0 < r.station < 70.0]
     assert on_bend and all(r.loc_valid for r in on_bend)  # localised through the bend
     assert sum(r.state == GwState.ACTIVE for r in on_bend) > 0.9 * len(on_bend)
+
+
+def test_front_and_rear_tyres_on_one_road_give_the_slow_pitch() -> None:
+    m = CFG.controller.model
+    lx = corner_offsets(m)
+    dt = 0.01
+    t = np.arange(0.0, 12.0, dt)
+    station = 10.0 + 3.0 * t + 0.25 * t**2  # a long pull: 3 to 9 m/s
+    rng = np.random.default_rng(4)
+    road_s = np.arange(0.0, 120.0, 0.02)
+    road = np.cumsum(rng.normal(0.0, 2e-4, road_s.size))
+    true = np.column_stack([np.interp(station + x, road_s, road) for x in lx])
+    squat = 0.02 * np.sin(2 * np.pi * 0.08 * t)  # a slow pitch the inversion missed
+    w = true - squat[:, None] * lx[None, :]
+    lap = Lap("synthetic", t, t, t, t, station - station[0],
+              CornerRoad(t, w.copy(), np.full(w.shape, 1e-3), np.ones(w.shape, dtype=bool)))
+    lap.station = station
+    lap.usable = np.ones(t.size, dtype=bool)
+    corrected = tie_front_rear(lap, lx, 0.3)
+    assert corrected > 0.005  # it saw the squat
+    mid = (t > 2.0) & (t < 10.0)
+    before = np.sqrt(np.mean((w - true)[mid] ** 2))
+    after = np.sqrt(np.mean((lap.road.w - true)[mid] ** 2))
+    assert after < 0.1 * before
