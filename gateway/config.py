@@ -94,6 +94,7 @@ class PlausibilityConfig:
     gps_speed_tol_m_s: float = field(default=2.0, metadata=rng(0.01, 100.0))
     gps_position_tol_m: float = field(default=1.0, metadata=rng(0.01, 1000.0))
     gps_time_tol_s: float = field(default=0.5, metadata=rng(0.001, 3600.0))
+    speed_max_m_s: float = field(default=40.0, metadata=rng(1.0, 200.0))
 
 
 @dataclass(frozen=True)

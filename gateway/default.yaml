@@ -105,6 +105,7 @@ plausibility:             # physical bounds on the frames without E2E protection
   gps_speed_tol_m_s: 2.0  # GPS speed against the front wheels' odometry (scenarios: 0.51)
   gps_position_tol_m: 1.0 # a coordinate moves between fixes by at most the odometry distance + this
   gps_time_tol_s: 0.5     # the logger's clocks advance by the receive interval within this
+  speed_max_m_s: 40.0     # the fastest the car goes: bounds the GPS speed and moves without odometry
 
 logging:
   level: info             # debug, info, warning, error

@@ -17,7 +17,9 @@ of the class `implausible`, counted, logged rate limited, and not stored):
   bound is on the deviation from one g.
 - VBOX: the speed over ground agrees with the front (undriven) wheels' odometry within
   `gps_speed_tol_m_s`; each position coordinate (VBOX_1 / VBOX_2 and the RTK frames)
-  moves between fixes by at most the odometry distance plus `gps_position_tol_m`; the
+  moves between fixes by at most the odometry distance plus `gps_position_tol_m`; while
+  the odometry is stale, `speed_max_m_s` stands for it (the GPS speed at most that, a
+  coordinate's move at most that times the interval plus the tolerance); the
   logger's clocks (time since midnight, time of week) advance by the elapsed time within
   `gps_time_tol_s`. The fix against the route map and the dead-reckoned station is the
   localiser's job (`gateway.localisation`: lateral offset, innovation), not repeated here.
@@ -33,8 +35,7 @@ start-up and after an outage an input needs two consistent frames, and a single 
 frame between lost ones never reaches the estimator. A stream of implausible frames
 leaves the input stale (the control loop sees no fresh value: zero correction, fault bit)
 for one timeout, after which two consistent frames bring it back. A check whose other
-reference (the inverter's motor speed, the wheel odometry, a latitude) is missing or
-stale is skipped.
+reference (the inverter's motor speed, a latitude) is missing or stale is skipped.
 
 Each check's usage (observed over allowed; above 1 is implausible) is kept as a peak per
 check, so the margin over a clean run can be read off (`peak`).
@@ -195,8 +196,10 @@ class Plausibility:
         """A coordinate's move since the last fix against the odometry distance."""
         now = dec.timestamp
         ref, speed = self._against, self._odometry(now)
-        if ref is None or speed is None:
+        if ref is None:
             return []
+        if speed is None:  # no fresh odometry: the fastest the car goes
+            speed = self.cfg.speed_max_m_s
         moved = abs(dec.values[signal] - ref.values[signal]) * metres_per_unit
         allowed = speed * self._dt(dec.name, ref, now) + self.cfg.gps_position_tol_m
         return [("gps_position", signal, moved, allowed)]
@@ -225,9 +228,11 @@ class Plausibility:
     def _vbox2(self, dec: Decoded) -> list[Test]:
         tests: list[Test] = []
         speed = self._odometry(dec.timestamp)
+        gps = dec.values["Speed"] * KNOT_M_S
         if speed is not None:
-            gps = dec.values["Speed"] * KNOT_M_S
             tests.append(("gps_speed", "Speed", abs(gps - speed), self.cfg.gps_speed_tol_m_s))
+        else:
+            tests.append(("gps_speed_max", "Speed", gps, self.cfg.speed_max_m_s))
         scale = self._east_scale()
         if scale is not None:
             tests += self._position(dec, "Longitude", scale)

@@ -16,5 +16,7 @@ CHECKS = {"wheel_accel", "wheel_spread", "motor_speed", "travel_rate", "imu_long
 def test_clean_run_has_no_implausible_frame(scenario: str, kind: str) -> None:
     peaks, implausible, frames = scenario_peaks(scenario, kind)
     assert frames > 1000 and implausible == 0, (implausible, peaks)
-    assert set(peaks) == CHECKS  # every check saw frames
+    # every check saw frames; the fastest-speed bound only stands in for the odometry
+    # before the first wheel speeds are accepted
+    assert CHECKS <= set(peaks) <= CHECKS | {"gps_speed_max"}, set(peaks)
     assert max(peaks.values()) <= 1.0 / MARGIN, peaks

@@ -208,7 +208,7 @@ def test_gps_speed_against_the_wheel_odometry(v: float, frac: float, up: bool) -
     sign = 1 if up else -1
     for f, ok in ((frac, True), (OUT + frac, False)):
         p = _p()
-        assert p(_vbox2(v + 50.0, 600.0, 0.0)) is None  # no odometry yet: not checked
+        assert p(_vbox2(0.5 * v, 600.0, 0.0)) is None  # no odometry yet: bounded only
         p(_wheels(v / GEO.radius_front, 0.0))
         gps = max(v + sign * f * CFG.gps_speed_tol_m_s, 0.0)
         detail = p(_vbox2(gps, 600.0, 0.001))
@@ -233,10 +233,14 @@ def test_latitude_moves_at_most_the_odometry_distance(name: str, v: float, frac:
         p = _p()
         lat0 = 48.0 * 60
         assert p(_lat(name, lat0, 0.0)) is None
-        moved = _lat(name, lat0 + sign * 1.0, GPS_PERIOD)  # no odometry: not checked
+        # no odometry: the move is bounded by the fastest the car goes
+        fastest = CFG.speed_max_m_s * GPS_PERIOD + CFG.gps_position_tol_m
+        moved = _lat(name, lat0 + sign * IN * fastest / MINUTE_M, GPS_PERIOD)
         assert p(moved) is None
+        assert p(_lat(name, lat0 + sign * 1.0, 2 * GPS_PERIOD)) is not None  # 1.85 km
+        base = lat0 + sign * IN * fastest / MINUTE_M
         p(_wheels(v / GEO.radius_front, 2 * GPS_PERIOD))
-        nxt = _lat(name, lat0 + sign * (1.0 + f * allowed_m / MINUTE_M), 2 * GPS_PERIOD)
+        nxt = _lat(name, base + sign * f * allowed_m / MINUTE_M, 2 * GPS_PERIOD)
         detail = p(nxt)
         assert (detail is None) is ok, (f, detail)
         if not ok:
@@ -263,6 +267,7 @@ def test_longitude_moves_at_most_the_odometry_distance(name: str, lat_name: str,
         assert p(lon(100.0, 0.0)) is None
         assert p(lon(150.0, 0.005)) is None  # no latitude yet: the east scale is unknown
         p(_lat(lat_name, lat_deg * 60, 0.005))
+        p(_wheels(v / GEO.radius_front, 0.005))
         p(_wheels(v / GEO.radius_front, 0.005 + GPS_PERIOD))
         detail = p(lon(150.0 + f * allowed_m / scale, 0.005 + GPS_PERIOD))
         assert (detail is None) is ok, (f, detail)
@@ -289,6 +294,24 @@ def test_logger_clock_advances_with_the_receive_time(clock: tuple[str, str, floa
         assert (detail is None) is ok, (f, detail)
         if not ok:
             assert detail is not None and detail.startswith(f"gps_time: {signal} ")
+
+
+@given(st.floats(0.0, 60.0), st.booleans())
+def test_without_fresh_odometry_the_fastest_speed_bounds_the_gps(gps: float, rtk: bool) -> None:
+    """Wheel speeds stale (lost under a flood): the GPS speed and a coordinate's move are
+    held to `speed_max_m_s` instead of the odometry."""
+    p = _p()
+    detail = p(_vbox2(gps, 600.0, 0.0))
+    assert (detail is None) is (gps <= CFG.speed_max_m_s), detail
+    name = "VBOX_RTK_LAT" if rtk else "VBOX_1"
+    q = _p()
+    q(_wheels(10.0, 0.0))  # odometry, then stale by the fixes' time
+    t0 = TIMEOUT + 1.0
+    assert q(_lat(name, 2880.0, t0)) is None
+    fastest = CFG.speed_max_m_s * GPS_PERIOD + CFG.gps_position_tol_m
+    far = q(_lat(name, 2880.0 + OUT * fastest / MINUTE_M, t0 + GPS_PERIOD))
+    assert far is not None and far.startswith("gps_position: ")
+    assert q(_lat(name, 2880.0 + IN * fastest / MINUTE_M, t0 + 2 * GPS_PERIOD)) is None
 
 
 # ---- switches, peaks, the receive path ------------------------------------------------------
