@@ -118,6 +118,8 @@ class GatewayCore:
                  tracker: PowertrainTracker | None = None) -> None:
         self.cfg, self.codec, self.store = cfg, codec, store
         self.controller, self.estimator = controller, estimator
+        self._seen_all = False
+        self._fault_key = (FaultBit.NONE, True)  # the faults last logged, and whether starting
         self.localiser, self.sampler = localiser, sampler
         self.r_front = r_front
         table = codec.table
@@ -160,7 +162,7 @@ class GatewayCore:
                 faults |= FaultBit.SOLVER
         else:
             self.controller.reset()
-        have_inputs = est is not None and req is not None and inv is not None
+        have_inputs = est is not None and self._all_seen()
         speed = est.speed if est is not None else 0.0
         self.safety = step_state(self.safety, SafetyInputs(faults, enable, speed, have_inputs),
                                  now, self.cfg.safety)
@@ -180,6 +182,13 @@ class GatewayCore:
             frames.append(self.codec.encode("GW_Ident", self.tracker.frame_values(),
                                             timestamp=now))
         return frames
+
+    def _all_seen(self) -> bool:
+        """Every needed input has been accepted at least once (until then the gateway is
+        starting, INIT, and a missing input is no fault to report)."""
+        if not self._seen_all:
+            self._seen_all = all(self.store.get(n) is not None for n in NEEDED)
+        return self._seen_all
 
     def _track(self, tracker: PowertrainTracker, now: float, command: float) -> None:
         """Feed the powertrain identification; retime the controller when it says so."""
@@ -285,9 +294,15 @@ class GatewayCore:
             for bit in FaultBit:
                 if bit and faults & bit and bit.name:
                     c.faults_seen[bit.name] = c.faults_seen.get(bit.name, 0) + 1
-        if faults != self.last.faults and faults & ~FaultBit.LOCALISATION:
-            self._rlog.warning("faults:" + str(int(faults)), "faults", bits=fault_names(faults),
-                               state=state.name)
+        starting = state is GwState.INIT
+        if (faults, starting) != self._fault_key and faults & ~FaultBit.LOCALISATION:
+            # while starting (INIT: an input not yet received) a missing input is expected:
+            # the same line at info level; a fault once running is a warning
+            self._rlog.log(logging.INFO if starting else logging.WARNING,
+                           ("starting:" if starting else "faults:") + str(int(faults)),
+                           "faults", bits=fault_names(faults),
+                           state=state.name)
+        self._fault_key = (faults, starting)
         self.last = CycleRecord(t=now, state=state, faults=faults, correction=corr,
                                 requested=out.correction, station=loc.station,
                                 loc_valid=loc.valid, solve_ms=out.solve_ms,

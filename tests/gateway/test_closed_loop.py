@@ -152,7 +152,8 @@ def test_stale_gps(reference_run: LockstepResult) -> None:
         return None if 0x301 <= msg.arbitration_id <= 0x30A and t_f <= t < t_f + 0.5 else msg
 
     run = run_lockstep(CFG, load_scenario("zebra-bump"), PARAMS, duration=6.5, tamper=drop)
-    stale = [r for r in run.records if r.faults & FaultBit.GPS]
+    # (at start-up the GPS is missing too, while its first fix waits for a second: INIT)
+    stale = [r for r in run.records if r.faults & FaultBit.GPS and r.t >= t_f]
     assert stale and stale[0].t <= t_f + 0.15 + 0.01  # within the 150 ms GPS timeout
     _check_fault(run, stale[0].t, FaultBit.GPS, t_f + 0.55)
 
