@@ -139,10 +139,11 @@ def check_restart_frames(bench: VcanBench, run: DaemonRun) -> None:
     """On this bus (the plant and the daemon only) the one kind of bad frame is an
     implausible one right after a lap start: at the --loop restart the vehicle is back at
     its start (wheel speeds, GPS position and the GPS clocks jump). A checked input rejects
-    what comes within its timeout of its last good frame, then takes the next frame as a
-    first one: at most timeout / period + 1 frames per checked message and restart, none
-    later than that after the lap start. The daemon's counts equal its trace (the frames it
-    received) replayed through the same checks."""
+    what comes within its timeout of its last good frame, then holds the next frame until a
+    second agrees with it (unconfirmed, not a bad frame): at most timeout / period + 1 bad
+    frames per checked message and restart, none later than that after the lap start. The
+    daemon's counts (bad, implausible, unconfirmed) equal its trace (the frames it received)
+    replayed through the same checks."""
     from gateway.common.codec import BadFrame, Codec, FrameError
     from gateway.config import load_config
     from gateway.plausibility import CHECKED, rx_checker
@@ -156,8 +157,8 @@ def check_restart_frames(bench: VcanBench, run: DaemonRun) -> None:
         if f.can_id in own:
             continue
         res = checker.check(f.message(), f.ts / scale)
-        if isinstance(res, BadFrame):
-            bad.append((f.ts, res))
+        if isinstance(res, BadFrame) and res.kind is not FrameError.UNCONFIRMED:
+            bad.append((f.ts, res))  # a held first frame is no bad frame
     starts: list[float] = []
     while (s := bench.lap_start_after(starts[-1] + 1e-6 if starts else run.launched)
            ) is not None and s < run.stop_signal_at:
@@ -176,9 +177,12 @@ def check_restart_frames(bench: VcanBench, run: DaemonRun) -> None:
     bench.note(f"{run.name}: {len(starts)} lap start(s) on the bus during its run; "
                f"bad_frames={stopped.get('bad_frames', -1):.0f} implausible="
                f"{stopped.get('implausible', -1):.0f} (its trace replayed: {len(bad)}, "
-               f"implausible {implausible}: {dict(by_name)}; at most {per_restart} a lap start)")
+               f"implausible {implausible}: {dict(by_name)}; unconfirmed "
+               f"{checker.stats.unconfirmed} (daemon {stopped.get('unconfirmed', -1):.0f}); "
+               f"at most {per_restart} a lap start)")
     assert stopped["bad_frames"] == len(bad) == implausible, (stopped, bad[:5])
     assert stopped["implausible"] == implausible, stopped
+    assert stopped["unconfirmed"] == checker.stats.unconfirmed, stopped
     assert not late, late[:5]
     assert implausible <= per_restart * len(starts), (implausible, by_name)
 
