@@ -119,7 +119,6 @@ class GatewayCore:
         self.cfg, self.codec, self.store = cfg, codec, store
         self.controller, self.estimator = controller, estimator
         self._seen_all = False
-        self._fault_key = (FaultBit.NONE, True)  # the faults last logged, and whether starting
         self.localiser, self.sampler = localiser, sampler
         self.r_front = r_front
         table = codec.table
@@ -295,14 +294,14 @@ class GatewayCore:
                 if bit and faults & bit and bit.name:
                     c.faults_seen[bit.name] = c.faults_seen.get(bit.name, 0) + 1
         starting = state is GwState.INIT
-        if (faults, starting) != self._fault_key and faults & ~FaultBit.LOCALISATION:
+        changed = (faults, starting) != (self.last.faults, self.last.state is GwState.INIT)
+        if changed and faults & ~FaultBit.LOCALISATION:
             # while starting (INIT: an input not yet received) a missing input is expected:
             # the same line at info level; a fault once running is a warning
             self._rlog.log(logging.INFO if starting else logging.WARNING,
                            ("starting:" if starting else "faults:") + str(int(faults)),
                            "faults", bits=fault_names(faults),
                            state=state.name)
-        self._fault_key = (faults, starting)
         self.last = CycleRecord(t=now, state=state, faults=faults, correction=corr,
                                 requested=out.correction, station=loc.station,
                                 loc_valid=loc.valid, solve_ms=out.solve_ms,
