@@ -27,6 +27,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
@@ -78,25 +79,32 @@ class _Echo(can.Listener):
             self.sent.append(msg.timestamp)
 
 
+def _run_plant(scenario: str, bus: can.BusABC, stop: threading.Event,
+               ready: Callable[[], None] = lambda: None) -> None:
+    """The plant on `bus` at FIFO `PLANT_PRIORITY`, looping `scenario` until `stop`;
+    `ready()` once its parameters and scenario are loaded."""
+    from sim.params import load_params
+    from sim.realtime import run_realtime
+    from sim.scenario import load_scenario
+
+    realtime.set_thread("fifo", PLANT_PRIORITY)
+    try:
+        params, sc = load_params(), load_scenario(scenario)
+        ready()
+        run_realtime(params, sc, bus, stop=stop, loop=True)
+    finally:
+        bus.shutdown()
+
+
 def plant_main(port: int, scenario: str) -> None:
     """The plant process: on the run's multicast bus until SIGTERM; "ready" on stdout
     once the bus is open."""
     import signal
 
-    from sim.params import load_params
-    from sim.realtime import run_realtime
-    from sim.scenario import load_scenario
-
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    realtime.set_thread("fifo", PLANT_PRIORITY)
-    params, sc = load_params(), load_scenario(scenario)
     bus = can.Bus(interface="udp_multicast", channel=MULTICAST_GROUP, port=port)
-    try:
-        print("ready", flush=True)
-        run_realtime(params, sc, bus, stop=stop, loop=True)
-    finally:
-        bus.shutdown()
+    _run_plant(scenario, bus, stop, ready=lambda: print("ready", flush=True))
 
 
 _PLANT = "from gateway.tools.bench_latency import plant_main; plant_main({port}, {scenario!r})"
@@ -141,22 +149,10 @@ class _Plant:
                 raise RuntimeError("the plant process did not start")
             return self
         self._stop = threading.Event()
-        self._runner = threading.Thread(target=self._thread, daemon=True)
+        self._runner = threading.Thread(target=_run_plant, daemon=True,
+                                        args=(self.scenario, self.bus(), self._stop))
         self._runner.start()
         return self
-
-    def _thread(self) -> None:
-        from sim.params import load_params
-        from sim.realtime import run_realtime
-        from sim.scenario import load_scenario
-
-        realtime.set_thread("fifo", PLANT_PRIORITY)
-        bus = self.bus()
-        try:
-            run_realtime(load_params(), load_scenario(self.scenario), bus, stop=self._stop,
-                         loop=True)
-        finally:
-            bus.shutdown()
 
     def __exit__(self, *exc: object) -> None:
         if self.kind == "thread":
