@@ -29,8 +29,10 @@ frame that waited behind a backlog is not held to a shorter interval). A referen
 than the message's timeout is dropped. A message checked against its own history
 (`CONFIRMED`) then has nothing to hold its next frame against: that frame, if it passes
 the checks that need no history, is held as a candidate (`UNCONFIRMED`: not stored, not a
-bad frame) and accepted only when the next frame agrees with it (the history checks
-passed against the candidate); one that does not agree becomes the new candidate. So at
+bad frame) and accepted only when the next frame of that message agrees with it (the
+history checks passed against the candidate); one that does not agree becomes the new
+candidate, and one that fails a check drops it (so two random frames that happen to agree
+across a run of rejected ones between them confirm nothing). So at
 start-up and after an outage an input needs two consistent frames, and a single random
 frame between lost ones never reaches the estimator. A stream of implausible frames
 leaves the input stale (the control loop sees no fresh value: zero correction, fault bit)
@@ -114,10 +116,10 @@ class Plausibility:
 
     def _confirm(self, dec: Decoded, check: Callable[[Decoded], Iterable[Test]]) -> str | None:
         """`dec` has no fresh reference: held, or accepted when it agrees with the candidate."""
+        candidate = self._candidate.pop(dec.name, None)  # only the next frame confirms it
         detail = self._judge(check(dec))  # the checks that need no history
         if detail is not None:
             return detail
-        candidate = self._candidate.pop(dec.name, None)
         if candidate is not None and dec.timestamp - candidate.timestamp <= self._timeout[dec.name]:
             self._against = candidate
             if self._judge(check(dec), record=False) is None:

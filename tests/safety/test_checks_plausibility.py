@@ -441,6 +441,26 @@ def test_a_candidate_is_dropped_after_its_timeout_and_absolute_checks_still_appl
     assert q(_wheels(30.0, PERIOD)) == UNCONFIRMED  # the rejected one was no candidate
 
 
+def test_a_rejected_frame_drops_the_candidate() -> None:
+    """During an outage (no fresh reference) in a flood of random frames: a random frame
+    that passes the spread check is held; the random ones after it fail that check; a
+    second random frame then agrees with the first within the wider bound of their longer
+    interval. It is not accepted: only the frame right after a candidate confirms it."""
+    p = _p(confirm=True)
+    first = _wheels(90.0, 1.0)
+    assert p(first) == UNCONFIRMED
+    spread = dict(_wheels(90.0, 1.0 + PERIOD).values)
+    spread["WheelSpeedFL"] = -90.0
+    for k in (1, 2):  # rejected frames between the two
+        detail = p(Decoded("WheelSpeeds", spread, 1.0 + k * PERIOD))
+        assert detail is not None and detail.startswith("wheel_spread")
+    # 15 rad/s apart over 2.5 periods: inside wheel_accel_max * dt, outside one period's
+    later = _wheels(105.0, 1.0 + 2.5 * PERIOD)
+    assert abs(105.0 - 90.0) <= CFG.wheel_accel_max_rad_s2 * 2.5 * PERIOD
+    assert p(later) == UNCONFIRMED  # a new candidate, not accepted
+    assert p(_wheels(105.0, 1.0 + 3.5 * PERIOD)) is None  # the next agreeing one is
+
+
 def test_a_failing_check_is_implausible_not_an_exception() -> None:
     def broken(dec: Decoded) -> str | None:
         raise ZeroDivisionError("boom")
