@@ -3,7 +3,8 @@
 `NmpcController` adapts the RTI solver (nmpc.solver) to the gateway: it builds the full
 prediction-model state from the estimate (the measured speed, suspension travels and
 motor torque; the unmeasured bushing and tyre states at their quasi-static values, eq 39
-style state order in nmpc.model), keeps the history of the total torque commanded over
+style state order in nmpc.model; the drivetrain's twist, lash included, from an
+open-loop observer driven by the measured motor torque and acceleration), keeps the history of the total torque commanded over
 the pure delay, which the solver propagates before its horizon starts, and integrates
 the driver's reference speed (eq 37 from the request), pulled towards the measured speed
 with time constant `speed_ref_tau_s`, so the solver knows how much speed a bump took.
@@ -19,7 +20,10 @@ from gateway.core import ControlOutput
 from gateway.estimator import Estimate
 from nmpc.model import (
     IX_TM,
+    IX_TW,
+    IX_TW_DOT,
     ModelParams,
+    advance_twist,
     reference_accel,
     steady_state,
     with_suspension_travel,
@@ -39,6 +43,7 @@ class NmpcController:
         self.solver = RtiController(settings, params)
         self.node_times = np.asarray(self.solver.preview_times(), dtype=float)
         self._pending: deque[float] = deque(maxlen=self.solver.n_pending)
+        self._twist: tuple[float, float] | None = None
 
     def state_from(self, est: Estimate, torque_request: float) -> np.ndarray:
         """Full model state from the estimate (quasi-static where unmeasured)."""
@@ -46,6 +51,13 @@ class NmpcController:
         x = with_suspension_travel(x, np.asarray(est.travel_m), np.asarray(est.travel_rate),
                                    self.params)
         x[IX_TM] = est.motor_torque
+        if self.params.compliant:
+            if self._twist is None:
+                self._twist = (float(x[IX_TW]), 0.0)
+            else:
+                self._twist = advance_twist(*self._twist, est.motor_torque, est.accel,
+                                            self.settings.loop_dt, self.params)
+            x[IX_TW], x[IX_TW_DOT] = self._twist
         return x
 
     def pending(self, torque_request: float) -> np.ndarray:
@@ -80,9 +92,11 @@ class NmpcController:
         self._pending.append(total_torque)
 
     def reset(self) -> None:
-        """Drop the warm start and the reference speed (the torque history is kept)."""
+        """Drop the warm start, the reference speed and the drivetrain observer (the
+        torque history is kept)."""
         self.solver.reset()
         self.v_ref = None
+        self._twist = None
 
     @property
     def delay_s(self) -> float:

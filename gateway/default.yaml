@@ -40,7 +40,7 @@ controller:
   nmpc:                   # the NMPC (nmpc/ocp.py: NmpcSettings); weights from `quadgw tune` on zebra-bump
     steps: [0.01, 0.01, 0.01, 0.01, 0.05, 0.05, 0.05, 0.05]  # horizon after the delay, s
     substep: 0.01         # RK4 substep, s
-    iterations: 1         # Gauss-Newton iterations per cycle (real-time iteration)
+    iterations: 3         # Gauss-Newton iterations per cycle (3: the lash makes one step too coarse)
     qp_solver: daqp       # daqp, qpoases, osqp or hpipm
     q_acc: 3.0            # acceleration error (eqs 34-37)
     q_terminal: 0.01      # terminal acceleration error
@@ -48,7 +48,7 @@ controller:
     r_u: 1.0e-06          # correction
     q_speed: 1000.0       # speed lost against the reference speed
     corr_max: 15.0        # never above safety.corr_max_nm
-    delay_s: 0.13         # delay compensated: inverter 100 ms + frame transport + drivetrain take-up
+    delay_s: 0.11         # delay compensated: inverter 100 ms + frame transport (the lash is in the model)
     budget_ms: 5.0        # a slower solve is a failure: zero correction, warm start reset
     compile: true         # generate and compile C (cached); interpreted without a compiler
     cache_dir: null       # cache of compiled functions (default: the user cache folder)

@@ -22,7 +22,14 @@ that front-wheel bump hits are predicted as well as rear ones:
   ``-T_m*i*eta``; front wheels are undriven, their spin inertia an apparent mass (eq 16);
 * aerodynamic drag on the body (eq 14) and rolling resistance at each hub from its static
   load (eq 15); forward travel is assumed;
-* motor torque: first-order lag on the total command, request plus correction (eq 27).
+* motor torque: first-order lag on the total command, request plus correction (eq 27);
+* drivetrain: the motor rotor and gear (``J_m*i^2`` at the wheel side) drive the rear
+  wheels through the half-shafts' common-mode twist, a stiffness and damping with the
+  backlash dead band of eqs 19-22 (smooth, eq 22 in tanh form; open differential, equal
+  sides, so eqs 23-26 reduce to the case). A correction that takes the drivetrain from
+  the coast flank to the drive flank (or back) crosses the lash first, then engages with
+  a jolt: the rigid §6.2 model cannot predict either. ``halfshaft_stiffness`` 0 restores
+  the rigid drivetrain (rotor lumped into the rear hubs, the twist states idle).
 
 Output: the sprung-mass longitudinal acceleration (eq 35). Vertical states are measured
 from the static equilibrium at rest on a flat road; gravity and the static preloads are
@@ -57,6 +64,8 @@ STATE_NAMES: tuple[str, ...] = (
     *(f"z_u_{c}" for c in CORNERS),  # hub vertical displacement, up positive [m]
     *(f"z_u_dot_{c}" for c in CORNERS),
     "T_m",  # applied motor torque [N m]
+    "twist",  # half-shaft twist per side at the wheel, lash included [rad]
+    "twist_rate",  # differential case speed minus rear wheel speed [rad/s]
 )
 N_STATES = len(STATE_NAMES)
 
@@ -70,6 +79,8 @@ IX_DX_DOT = slice(9, 13)
 IX_ZU = slice(13, 17)
 IX_ZU_DOT = slice(17, 21)
 IX_TM = 21
+IX_TW = 22
+IX_TW_DOT = 23
 
 
 def _pos(default: float) -> Any:
@@ -116,6 +127,17 @@ class ModelParams:
     tyre_tangential_stiffness: float = field(default=30e3, metadata=rng(0.0, None))
     tyre_tangential_damping: float = field(default=50.0, metadata=rng(0.0, None))
     gravity: float = _pos(9.81)
+    # per side, effective: the half-shaft in series with the tyre's slip (the car's 6.7 Hz
+    # shuffle after a lash crossing); 0: rigid drivetrain
+    halfshaft_stiffness: float = field(default=3500.0, metadata=rng(0.0, None))
+    halfshaft_damping: float = field(default=20.0, metadata=rng(0.0, None))  # per side
+    backlash_half: float = field(default=0.01745, metadata=rng(0.0, 1.0))  # alpha [rad]
+    lash_shape: float = _pos(300.0)  # eq 22 a_d [1/rad], softer than the car's
+
+    @property
+    def compliant(self) -> bool:
+        """Whether the drivetrain twists (eqs 19-22) or is rigid (§6.2)."""
+        return self.halfshaft_stiffness > 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -183,7 +205,7 @@ def _corner_table(p: ModelParams) -> dict[str, FloatArray]:
               p.mass_total * p.gravity * p.cg_to_front / (2.0 * p.wheelbase))
     m_u = per(p.mass_unsprung_front, p.mass_unsprung_rear)
     radius = per(p.radius_front, p.radius_rear)
-    motor = 0.5 * p.motor_inertia * p.gear_ratio**2  # half the reflected rotor per rear hub
+    motor = 0.0 if p.compliant else 0.5 * p.motor_inertia * p.gear_ratio**2  # rigid: lumped
     spin = per(p.wheel_inertia_front, p.wheel_inertia_rear + motor)
     k_r = per(p.tyre_radial_stiffness_front, p.tyre_radial_stiffness_rear)
     return {
@@ -201,7 +223,22 @@ def _corner_table(p: ModelParams) -> dict[str, FloatArray]:
         "c_x": per(p.bush_damping_front, p.bush_damping_rear),
         "k_r": k_r,
         "drive": per(0.0, 0.5 * p.gear_ratio * p.efficiency / p.radius_rear),
+        "shaft": per(0.0, 0.5 / p.radius_rear),  # hub force per N m of half-shaft torque
     }
+
+
+def halfshaft_torque(twist: Any, rate: Any, p: ModelParams) -> Any:
+    """Torque of both half-shafts (eqs 19-22, dead band smoothed as eq 22 in tanh form)."""
+    alpha, a_d = p.backlash_half, p.lash_shape
+    f1 = 0.5 * (1.0 + ca.tanh(a_d * (twist - alpha)))  # drive flank
+    f2 = 0.5 * (1.0 + ca.tanh(-a_d * (twist + alpha)))  # coast flank
+    k, c = p.halfshaft_stiffness, p.halfshaft_damping
+    return 2.0 * (k * (twist - alpha) * f1 + k * (twist + alpha) * f2 + c * rate * (f1 + f2))
+
+
+def case_inertia(p: ModelParams) -> float:
+    """Rotor and gear reflected to the wheel side, ``J_m*i^2`` (eq 26's J_eq1, no gears)."""
+    return p.motor_inertia * p.gear_ratio**2
 
 
 def rolling_resistance(v: Any, p: ModelParams) -> Any:
@@ -221,14 +258,24 @@ def reference_accel(torque_request: float, v: float, params: ModelParams) -> flo
 
 
 def dynamics(x: Any, torque_cmd: Any, w: Any, tan_beta: Any, p: ModelParams) -> Any:
-    """State derivative (CasADi SX/MX): x (22), motor command, road w (4), tan(beta) (4).
+    """State derivative (CasADi SX/MX): x (24), motor command, road w (4), tan(beta) (4).
 
     Body: eq 12 (longitudinal, all four bushings and drag eq 14), eq 5 (heave), pitch
     moment of the suspension and bushing forces and the drive reaction. Hubs: eq 17
     (longitudinal, bushing eq 13, tyre eq 11 resolved normal to the road, rolling
     resistance eq 15, rear drive force; apparent mass eq 16) and eq 10 (vertical,
-    suspension eq 6-7 linear, tyre eq 11). Motor: eq 27.
+    suspension eq 6-7 linear, tyre eq 11). Motor: eq 27. Drivetrain: half-shaft torque
+    eqs 19-22 between the case (eqs 24-26, equal sides) and the rear wheels.
     """
+    if not p.compliant:
+        return _dynamics(x, torque_cmd, w, tan_beta, p, None)
+    return _dynamics(x, torque_cmd, w, tan_beta, p,
+                     halfshaft_torque(x[IX_TW], x[IX_TW_DOT], p))
+
+
+def _dynamics(x: Any, torque_cmd: Any, w: Any, tan_beta: Any, p: ModelParams,
+              t_shaft: Any) -> Any:
+    """`dynamics` with the half-shaft torque `t_shaft` given (None: rigid drivetrain)."""
     c = _corner_table(p)
     v, z_b, pitch, z_b_dot, pitch_dot = x[0], x[1], x[2], x[3], x[4]
     t_m = x[IX_TM]
@@ -260,20 +307,27 @@ def dynamics(x: Any, torque_cmd: Any, w: Any, tan_beta: Any, p: ModelParams) -> 
     roll_coef = p.roll_f0 + p.roll_f2 * v**2
     dx_ddot = []
     z_u_ddot = []
+    drive = c["drive"] * t_m if t_shaft is None else c["shaft"] * t_shaft
     for i in range(4):
         f_hub = (-bush_body[i] - tyre_z[i] * tan_beta[i] - roll_coef * c["fz0"][i]
-                 + c["drive"][i] * t_m)
+                 + drive[i])
         dx_ddot.append(f_hub / c["m_hub"][i] - accel)  # eq 17, relative to the body
         z_u_ddot.append((tyre_z[i] - susp[i]) / c["m_u"][i] - p.gravity)  # eq 10
     z_b_ddot = sum(susp) / p.mass_sprung - p.gravity  # eq 5
     pitch_moment = (-sum(c["x"][i] * susp[i] for i in range(4))
                     - sum(bush_body[i] * c["lever"][i] for i in range(4))
-                    - p.gear_ratio * p.efficiency * t_m)
+                    - (p.gear_ratio * p.efficiency * t_m if t_shaft is None else t_shaft))
     t_m_dot = (torque_cmd - t_m) / p.motor_lag  # eq 27
     rates = [x[IX_DX_DOT.start + i] for i in range(4)]
     vrates = [x[IX_ZU_DOT.start + i] for i in range(4)]
+    if t_shaft is None:
+        tw_ddot: Any = 0.0
+    else:  # eqs 24-26: the case against the mean rear wheel (rolling without slip)
+        case = (p.gear_ratio * p.efficiency * t_m - t_shaft) / case_inertia(p)
+        wheel = 0.5 * (dx_ddot[2] + dx_ddot[3]) / p.radius_rear + accel / p.radius_rear
+        tw_ddot = case - wheel
     return ca.vertcat(accel, z_b_dot, pitch_dot, z_b_ddot, pitch_moment / p.pitch_inertia,
-                      *rates, *dx_ddot, *vrates, *z_u_ddot, t_m_dot)
+                      *rates, *dx_ddot, *vrates, *z_u_ddot, t_m_dot, x[IX_TW_DOT], tw_ddot)
 
 
 def body_accel(x: Any, p: ModelParams) -> Any:
@@ -289,17 +343,25 @@ def body_accel(x: Any, p: ModelParams) -> Any:
 
 @functools.lru_cache(maxsize=16)
 def _steady_solver(p: ModelParams) -> FloatArray:
-    """Quasi-steady positions as q = Q @ [1, v^2, T]: the flat-road balance is affine."""
-    q = ca.SX.sym("q", 10)  # z_b, pitch, dx (4), z_u (4)
+    """Quasi-steady positions as q = Q @ [1, v^2, T]: the flat-road balance is affine.
+
+    q = z_b, pitch, dx (4), z_u (4) and, with a compliant drivetrain, the half-shaft
+    torque that makes the case accelerate with the wheels.
+    """
+    n = 11 if p.compliant else 10
+    q = ca.SX.sym("q", n)
     v = ca.SX.sym("v")
     torque = ca.SX.sym("T")
-    x = ca.vertcat(v, q[0], q[1], 0, 0, q[2:6], ca.DM.zeros(4), q[6:10], ca.DM.zeros(4), torque)
-    xdot = dynamics(x, torque, ca.DM.zeros(4), ca.DM.zeros(4), p)
+    x = ca.vertcat(v, q[0], q[1], 0, 0, q[2:6], ca.DM.zeros(4), q[6:10], ca.DM.zeros(4), torque,
+                   0, 0)
+    xdot = _dynamics(x, torque, ca.DM.zeros(4), ca.DM.zeros(4), p, q[10] if p.compliant else None)
     res = ca.vertcat(xdot[IX_ZB_DOT], xdot[IX_PITCH_DOT], xdot[IX_DX_DOT], xdot[IX_ZU_DOT])
+    if p.compliant:
+        res = ca.vertcat(res, xdot[IX_TW_DOT])
     fn = ca.Function("steady_res", [q, v, torque], [res, ca.jacobian(res, q)])
     cols = []
     for v_i, t_i in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0)):
-        r, jac = fn(np.zeros(10), v_i, t_i)
+        r, jac = fn(np.zeros(n), v_i, t_i)
         cols.append(-np.linalg.solve(np.array(jac), np.array(r).ravel()))
     return np.column_stack([cols[0], cols[1] - cols[0], cols[2] - cols[0]])
 
@@ -311,14 +373,52 @@ def steady_state(v: float, torque: float, params: ModelParams | None = None) -> 
     (load transfer included), all rates are zero and every mass shares the acceleration
     ``reference_accel(torque, v)`` (zero when the torque balances the resistances).
     """
-    q = _steady_solver(params or ModelParams()) @ np.array([1.0, v * v, torque])
+    p = params or ModelParams()
+    q = _steady_solver(p) @ np.array([1.0, v * v, torque])
     x = np.zeros(N_STATES)
     x[IX_V] = v
     x[IX_ZB], x[IX_PITCH] = q[0], q[1]
     x[IX_DX] = q[2:6]
     x[IX_ZU] = q[6:10]
     x[IX_TM] = torque
+    if p.compliant:
+        x[IX_TW] = twist_for(float(q[10]), p)
     return x
+
+
+def twist_for(shaft_torque: float, p: ModelParams) -> float:
+    """The twist at rest that carries `shaft_torque` (eqs 19-22 inverted, bisection)."""
+    lo, hi = -1.0, 1.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if _shaft_static(mid, p) > shaft_torque:
+            hi = mid
+        else:
+            lo = mid
+    return 0.5 * (lo + hi)
+
+
+def _shaft_static(twist: float, p: ModelParams, rate: float = 0.0) -> float:
+    """Eqs 19-22 in floats (`halfshaft_torque`)."""
+    alpha, a_d, k = p.backlash_half, p.lash_shape, p.halfshaft_stiffness
+    f1 = 0.5 * (1.0 + math.tanh(a_d * (twist - alpha)))
+    f2 = 0.5 * (1.0 + math.tanh(-a_d * (twist + alpha)))
+    return 2.0 * (k * (twist - alpha) * f1 + k * (twist + alpha) * f2
+                  + p.halfshaft_damping * rate * (f1 + f2))
+
+
+def advance_twist(twist: float, rate: float, torque: float, accel: float, dt: float,
+                  p: ModelParams, substeps: int = 10) -> tuple[float, float]:
+    """The drivetrain's twist and rate after `dt` under motor torque `torque` with the
+    wheels accelerating at `accel` (eqs 19-22 and 24-26, semi-implicit Euler): the
+    controller's open-loop observer of the lash, which no sensor measures."""
+    h = dt / substeps
+    j_c = case_inertia(p)
+    drive = p.gear_ratio * p.efficiency * torque
+    for _ in range(substeps):
+        rate += h * ((drive - _shaft_static(twist, p, rate)) / j_c - accel / p.radius_rear)
+        twist += h * rate
+    return twist, rate
 
 
 def suspension_travel(x: FloatArray, params: ModelParams | None = None) -> FloatArray:

@@ -104,6 +104,7 @@ class NmpcSettings:
     r_u: float = field(default=1e-6, metadata=rng(0.0, 1e9))
     q_speed: float = field(default=1000.0, metadata=rng(0.0, 1e9))
     corr_max: float = field(default=15.0, metadata=rng(0.0, 2000.0))
+    lash_margin: float | None = field(default=None, metadata=rng(0.0, 2000.0))
     delay_s: float | None = field(default=None, metadata=rng(0.0, 1.0))
     max_delay_s: float | None = field(default=None, metadata=rng(0.0, 1.0))
     loop_dt: float = field(default=0.01, metadata=rng(1e-3, 0.1))
@@ -281,7 +282,8 @@ class _Quadricycle:
         d = dynamics(x, cmd, w, tan_beta, self.p)
         if self.lag is None:
             return d
-        return ca.vertcat(d[:IX_TM], (cmd - x[IX_TM]) / self.lag)  # eq 27, lag a parameter
+        return ca.vertcat(d[:IX_TM], (cmd - x[IX_TM]) / self.lag,  # eq 27, lag a parameter
+                          d[IX_TM + 1:])
 
     def accel(self, x: Any, torque_request: Any) -> Any:
         return body_accel(x, self.p)
@@ -370,10 +372,21 @@ def weight_vector(settings: NmpcSettings) -> FloatArray:
 
 def correction_bounds(torque_request: float, settings: NmpcSettings, params: Model,
                       ) -> tuple[float, float]:
-    """Box of eq 38 intersected with +-corr_max; the correction box wins if they conflict."""
+    """Box of eq 38 intersected with +-corr_max; the correction box wins if they conflict.
+
+    With `lash_margin` set, the total command also stays on the driver's side of zero
+    torque (at most that far across it), so that the correction never takes the
+    drivetrain through its backlash, which the rigid prediction model does not have.
+    """
     c = settings.corr_max
     lo = min(max(params.torque_min - torque_request, -c), c)
     hi = min(max(params.torque_max - torque_request, -c), c)
+    m = settings.lash_margin
+    if m is not None:
+        if torque_request <= 0.0:
+            hi = max(min(hi, m - torque_request), lo)
+        else:
+            lo = min(max(lo, -m - torque_request), hi)
     return lo, hi
 
 
