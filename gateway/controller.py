@@ -3,8 +3,8 @@
 `NmpcController` adapts the RTI solver (nmpc.solver) to the gateway: it builds the full
 prediction-model state from the estimate (the measured speed, suspension travels and
 motor torque; the unmeasured bushing and tyre states at their quasi-static values, eq 39
-style state order in nmpc.model; the drivetrain's twist, lash included, from an
-open-loop observer driven by the measured motor torque and acceleration), keeps the history of the total torque commanded over
+style state order in nmpc.model; the drivetrain's twist, lash included, from
+`TwistObserver`), keeps the history of the total torque commanded over
 the pure delay, which the solver propagates before its horizon starts, and integrates
 the driver's reference speed (eq 37 from the request), pulled towards the measured speed
 with time constant `speed_ref_tau_s`, so the solver knows how much speed a bump took.
@@ -32,18 +32,57 @@ from nmpc.ocp import NmpcSettings
 from nmpc.solver import RtiController
 
 
+class TwistObserver:
+    """The drivetrain's twist and twist rate (eqs 19-26, lash included) for the NMPC.
+
+    The lash/twist model (`advance_twist`) is driven by the measured motor torque and the
+    wheels' acceleration, and corrected by the measured twist rate: INV_Feedback's motor
+    speed over the gear ratio minus the rear wheels' mean speed (a Luenberger observer,
+    gains `gain_rate` [1/s] on the rate and `gain_twist` [-] on the twist). Without a
+    motor speed it runs open loop.
+    """
+
+    def __init__(self, params: ModelParams, dt: float, gain_rate: float,
+                 gain_twist: float) -> None:
+        self.p, self.dt = params, dt
+        self.gain_rate, self.gain_twist = gain_rate, gain_twist
+        self.state: tuple[float, float] | None = None
+
+    def measured_rate(self, est: Estimate) -> float | None:
+        """Twist rate from the bus: motor speed / gear ratio - mean rear wheel speed."""
+        if est.motor_speed is None or est.rear_omega is None:
+            return None
+        return est.motor_speed / self.p.gear_ratio - est.rear_omega
+
+    def update(self, est: Estimate, static_twist: float) -> tuple[float, float]:
+        """Advance one period with the measurement; start at `static_twist`."""
+        y = self.measured_rate(est)
+        if self.state is None:
+            self.state = (static_twist, 0.0 if y is None else y)
+        else:
+            self.state = advance_twist(*self.state, est.motor_torque, est.accel, self.dt,
+                                       self.p, measured_rate=y, gain_twist=self.gain_twist,
+                                       gain_rate=self.gain_rate)
+        return self.state
+
+    def reset(self) -> None:
+        """Start again from the static twist."""
+        self.state = None
+
+
 class NmpcController:
     """The road-preview NMPC (paper Sections 3 and 6.2) behind the gateway interface."""
 
     def __init__(self, settings: NmpcSettings, params: ModelParams,
-                 speed_ref_tau_s: float = 2.0) -> None:
+                 speed_ref_tau_s: float = 2.0, twist_gain_rate: float = 50.0,
+                 twist_gain: float = 0.8) -> None:
         self.settings, self.params = settings, params
         self.tau = speed_ref_tau_s
         self.v_ref: float | None = None
         self.solver = RtiController(settings, params)
         self.node_times = np.asarray(self.solver.preview_times(), dtype=float)
         self._pending: deque[float] = deque(maxlen=self.solver.n_pending)
-        self._twist: tuple[float, float] | None = None
+        self.twist = TwistObserver(params, settings.loop_dt, twist_gain_rate, twist_gain)
 
     def state_from(self, est: Estimate, torque_request: float) -> np.ndarray:
         """Full model state from the estimate (quasi-static where unmeasured)."""
@@ -52,12 +91,7 @@ class NmpcController:
                                    self.params)
         x[IX_TM] = est.motor_torque
         if self.params.compliant:
-            if self._twist is None:
-                self._twist = (float(x[IX_TW]), 0.0)
-            else:
-                self._twist = advance_twist(*self._twist, est.motor_torque, est.accel,
-                                            self.settings.loop_dt, self.params)
-            x[IX_TW], x[IX_TW_DOT] = self._twist
+            x[IX_TW], x[IX_TW_DOT] = self.twist.update(est, float(x[IX_TW]))
         return x
 
     def pending(self, torque_request: float) -> np.ndarray:
@@ -96,7 +130,7 @@ class NmpcController:
         torque history is kept)."""
         self.solver.reset()
         self.v_ref = None
-        self._twist = None
+        self.twist.reset()
 
     @property
     def delay_s(self) -> float:

@@ -240,7 +240,8 @@ class GatewayCore:
                          w["WheelSpeedRR"]),
             travel_m=(s["SuspTravelFL"] / 1000, s["SuspTravelFR"] / 1000,
                       s["SuspTravelRL"] / 1000, s["SuspTravelRR"] / 1000),
-            torque_actual=inv.decoded.values["TorqueActual"])
+            torque_actual=inv.decoded.values["TorqueActual"],
+            motor_speed=inv.decoded.values["MotorSpeed"])
         return self.estimator.update(meas)
 
     def _localise(self, now: float, est: Estimate | None) -> Localisation:

@@ -37,6 +37,9 @@ route:
 controller:
   kind: nmpc              # nmpc, or passive (the gateway on the bus, correction zero)
   speed_ref_tau_s: 2.0    # the reference speed (eq 37 integrated) follows the measured one this slowly
+  twist_gain_rate: 50.0   # drivetrain twist observer: gain of the measured twist rate's innovation
+                          # (motor speed / gear ratio - rear wheels' mean) on the rate, 1/s
+  twist_gain: 0.8         # ... and on the twist, below 1 (0 and 0: open loop)
   nmpc:                   # the NMPC (nmpc/ocp.py: NmpcSettings); weights from `quadgw tune` on zebra-bump
     steps: [0.01, 0.01, 0.01, 0.01, 0.05, 0.05, 0.05, 0.05]  # horizon after the delay, s
     substep: 0.01         # RK4 substep, s

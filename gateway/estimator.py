@@ -5,7 +5,8 @@ experimental vehicle (Section 6.3): a two-state Kalman filter (speed, accelerati
 white-jerk process model, measuring v = omega_FL * R_front; the undriven wheel carries no
 drive slip, so its speed is the vehicle's. The suspension travels are low-pass filtered
 and differentiated for their rates. The motor torque state is the inverter's reported
-actual torque. The NMPC's full state vector is built from this estimate by
+actual torque; the motor speed and the rear wheels' mean speed are passed on for the
+drivetrain twist observer. The NMPC's full state vector is built from this estimate by
 `gateway.controller` (the unmeasured states at their quasi-static values).
 """
 
@@ -24,6 +25,7 @@ class Measurements:
     wheel_omega: tuple[float, float, float, float]
     travel_m: tuple[float, float, float, float]
     torque_actual: float
+    motor_speed: float | None = None  # INV_Feedback.MotorSpeed, rad/s at the motor
 
 
 @dataclass(frozen=True)
@@ -35,6 +37,8 @@ class Estimate:
     travel_m: tuple[float, ...]
     travel_rate: tuple[float, ...]
     motor_torque: float
+    motor_speed: float | None = None  # rad/s at the motor (None: not on the bus)
+    rear_omega: float | None = None  # mean of the rear wheels' speeds, rad/s
 
 
 class Estimator:
@@ -88,4 +92,6 @@ class Estimator:
             self._travel = new
         self._accel_lp += alpha * (self._a - self._accel_lp)
         return Estimate(speed=self._v, accel=self._accel_lp, travel_m=tuple(self._travel),
-                        travel_rate=tuple(self._rate), motor_torque=m.torque_actual)
+                        travel_rate=tuple(self._rate), motor_torque=m.torque_actual,
+                        motor_speed=m.motor_speed,
+                        rear_omega=0.5 * (m.wheel_omega[2] + m.wheel_omega[3]))

@@ -408,16 +408,28 @@ def _shaft_static(twist: float, p: ModelParams, rate: float = 0.0) -> float:
 
 
 def advance_twist(twist: float, rate: float, torque: float, accel: float, dt: float,
-                  p: ModelParams, substeps: int = 10) -> tuple[float, float]:
+                  p: ModelParams, substeps: int = 10, measured_rate: float | None = None,
+                  gain_twist: float = 0.0, gain_rate: float = 0.0) -> tuple[float, float]:
     """The drivetrain's twist and rate after `dt` under motor torque `torque` with the
-    wheels accelerating at `accel` (eqs 19-22 and 24-26, semi-implicit Euler): the
-    controller's open-loop observer of the lash, which no sensor measures."""
+    wheels accelerating at `accel` (eqs 19-22 and 24-26, semi-implicit Euler).
+
+    With `measured_rate`, an observer: the innovation (measured minus modelled rate)
+    enters the rate's derivative with `gain_rate` [1/s] and the twist's with `gain_twist`
+    (below 1: the error dynamics s^2 + (b + gain_rate) s + a (1 - gain_twist) are stable
+    wherever the shaft carries torque; inside the lash the twist follows the measured rate).
+    """
     h = dt / substeps
     j_c = case_inertia(p)
     drive = p.gear_ratio * p.efficiency * torque
     for _ in range(substeps):
-        rate += h * ((drive - _shaft_static(twist, p, rate)) / j_c - accel / p.radius_rear)
-        twist += h * rate
+        acc = (drive - _shaft_static(twist, p, rate)) / j_c - accel / p.radius_rear
+        if measured_rate is None:
+            rate += h * acc
+            twist += h * rate
+        else:
+            innov = measured_rate - rate
+            rate += h * (acc + gain_rate * innov)
+            twist += h * (rate + gain_twist * (measured_rate - rate))
     return twist, rate
 
 
