@@ -112,8 +112,8 @@ class ControllerConfig:
 
     kind: str = field(default="nmpc", metadata={"choices": ("nmpc", "passive")})
     speed_ref_tau_s: float = field(default=2.0, metadata=rng(0.01, 1000.0))
-    twist_gain_rate: float = field(default=50.0, metadata=rng(0.0, 1e4))
-    twist_gain: float = field(default=0.8, metadata=rng(0.0, 0.99))
+    twist_gain_rate: float = field(default=20.0, metadata=rng(0.0, 1e4))
+    twist_gain: float = field(default=0.5, metadata=rng(0.0, 0.99))
     nmpc: NmpcSettings = field(default_factory=lambda: NmpcSettings(delay_s=0.13))
     model: ModelParams = field(default_factory=ModelParams)
     envelope: EnvelopeParams = field(default_factory=lambda: EnvelopeParams(

@@ -74,8 +74,8 @@ class NmpcController:
     """The road-preview NMPC (paper Sections 3 and 6.2) behind the gateway interface."""
 
     def __init__(self, settings: NmpcSettings, params: ModelParams,
-                 speed_ref_tau_s: float = 2.0, twist_gain_rate: float = 50.0,
-                 twist_gain: float = 0.8) -> None:
+                 speed_ref_tau_s: float = 2.0, twist_gain_rate: float = 20.0,
+                 twist_gain: float = 0.5) -> None:
         self.settings, self.params = settings, params
         self.tau = speed_ref_tau_s
         self.v_ref: float | None = None

@@ -37,13 +37,13 @@ route:
 controller:
   kind: nmpc              # nmpc, or passive (the gateway on the bus, correction zero)
   speed_ref_tau_s: 2.0    # the reference speed (eq 37 integrated) follows the measured one this slowly
-  twist_gain_rate: 50.0   # drivetrain twist observer: gain of the measured twist rate's innovation
-                          # (motor speed / gear ratio - rear wheels' mean) on the rate, 1/s
-  twist_gain: 0.8         # ... and on the twist, below 1 (0 and 0: open loop)
+  twist_gain_rate: 20.0   # drivetrain twist observer (model.halfshaft_stiffness > 0 only): gain of the
+                          # measured twist rate's innovation (motor speed / gear ratio - rear wheels' mean), 1/s
+  twist_gain: 0.5         # ... and on the twist, below 1 (0 and 0: open loop)
   nmpc:                   # the NMPC (nmpc/ocp.py: NmpcSettings); weights from `quadgw tune` on zebra-bump
     steps: [0.01, 0.01, 0.01, 0.01, 0.05, 0.05, 0.05, 0.05]  # horizon after the delay, s
     substep: 0.01         # RK4 substep, s
-    iterations: 3         # Gauss-Newton iterations per cycle (3: the lash makes one step too coarse)
+    iterations: 1         # Gauss-Newton iterations per cycle (real-time iteration)
     qp_solver: daqp       # daqp, qpoases, osqp or hpipm
     q_acc: 3.0            # acceleration error (eqs 34-37)
     q_terminal: 0.01      # terminal acceleration error
@@ -51,11 +51,12 @@ controller:
     r_u: 1.0e-06          # correction
     q_speed: 1000.0       # speed lost against the reference speed
     corr_max: 15.0        # never above safety.corr_max_nm
-    delay_s: 0.11         # delay compensated: inverter 100 ms + frame transport (the lash is in the model)
+    delay_s: 0.13         # delay compensated: inverter 100 ms + frame transport + drivetrain take-up
     budget_ms: 5.0        # a slower solve is a failure: zero correction, warm start reset
     compile: true         # generate and compile C (cached); interpreted without a compiler
     cache_dir: null       # cache of compiled functions (default: the user cache folder)
-  model: {}               # prediction-model parameters (nmpc/model.py: ModelParams), nominal vehicle
+  model: {}               # prediction-model parameters (nmpc/model.py: ModelParams), nominal vehicle;
+                          # halfshaft_stiffness > 0 (e.g. 3500) adds the drivetrain lash and twist (eqs 19-26)
   envelope:               # tandem elliptical cams (eqs 1-4) used for the preview
     half_length_m: 0.29
     half_height_m: 0.14

@@ -127,9 +127,9 @@ class ModelParams:
     tyre_tangential_stiffness: float = field(default=30e3, metadata=rng(0.0, None))
     tyre_tangential_damping: float = field(default=50.0, metadata=rng(0.0, None))
     gravity: float = _pos(9.81)
-    # per side, effective: the half-shaft in series with the tyre's slip (the car's 6.7 Hz
-    # shuffle after a lash crossing); 0: rigid drivetrain
-    halfshaft_stiffness: float = field(default=3500.0, metadata=rng(0.0, None))
+    # per side, effective: the half-shaft in series with the tyre's slip (3500 fits the
+    # car's 6.7 Hz shuffle after a lash crossing); 0: the rigid drivetrain of §6.2
+    halfshaft_stiffness: float = field(default=0.0, metadata=rng(0.0, None))
     halfshaft_damping: float = field(default=20.0, metadata=rng(0.0, None))  # per side
     backlash_half: float = field(default=0.01745, metadata=rng(0.0, 1.0))  # alpha [rad]
     lash_shape: float = _pos(300.0)  # eq 22 a_d [1/rad], softer than the car's

@@ -24,9 +24,10 @@ def xdot(x: np.ndarray, cmd: float, w: np.ndarray | None = None,
 
 
 def test_state_layout() -> None:
-    assert len(m.STATE_NAMES) == m.N_STATES == 22
+    assert len(m.STATE_NAMES) == m.N_STATES == 24
     names = m.STATE_NAMES
     assert names[m.IX_V] == "v" and names[m.IX_TM] == "T_m"
+    assert names[m.IX_TW] == "twist" and names[m.IX_TW_DOT] == "twist_rate"
     assert names[m.IX_ZB] == "z_b" and names[m.IX_PITCH] == "pitch"
     assert names[m.IX_ZB_DOT] == "z_b_dot" and names[m.IX_PITCH_DOT] == "pitch_dot"
     for sl, stem in ((m.IX_DX, "dx_"), (m.IX_DX_DOT, "dx_dot_"), (m.IX_ZU, "z_u_"),
