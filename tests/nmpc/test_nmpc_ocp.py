@@ -41,11 +41,11 @@ def test_grid_substep_and_no_delay() -> None:
 
 def test_layout_is_contiguous() -> None:
     lay = ParamLayout(n_nodes=35, n_pending=10)
-    assert lay.x0 == slice(0, 22) and lay.preview == slice(22, 302)
-    assert lay.pending == slice(302, 312)
-    assert (lay.torque_request, lay.prev_correction) == (312, 313)
-    assert lay.weights == slice(314, 319) and lay.speed_offset == 319
-    assert lay.delay_h == slice(320, 330) and lay.motor_lag == 330 and lay.size == 331
+    assert lay.x0 == slice(0, 24) and lay.preview == slice(24, 304)  # 24 states: twist too
+    assert lay.pending == slice(304, 314)
+    assert (lay.torque_request, lay.prev_correction) == (314, 315)
+    assert lay.weights == slice(316, 321) and lay.speed_offset == 321
+    assert lay.delay_h == slice(322, 332) and lay.motor_lag == 332 and lay.size == 333
 
 
 def test_delay_intervals_run_time() -> None:
