@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from nmpc.bench import bench_solver, bump_cases, bump_profile
+from nmpc.model import N_STATES
 from nmpc.reference import ReferenceSolver
 from nmpc.solver import RtiController
 
@@ -29,7 +30,7 @@ def test_closed_loop_bump_is_improved(ctrl: RtiController) -> None:
     lo, hi = ctrl.bounds(-2.0)
     assert run.correction.min() >= lo and run.correction.max() <= hi
     x0, preview, pending, _ = run.cases[50]
-    assert x0.shape == (22,) and preview.shape == ctrl.preview_shape
+    assert x0.shape == (N_STATES,) and preview.shape == ctrl.preview_shape
     assert pending.shape == (ctrl.n_pending,)
 
 

@@ -87,7 +87,7 @@ def test_bounds_never_violated(ctrl: RtiController) -> None:
             torque = float(rng.uniform(-45.0, 75.0))
             x0 = steady_state(float(rng.uniform(0.0, 25.0)), float(rng.uniform(-30, 57)),
                               ctrl.params)
-            x0 += rng.normal(size=N_STATES) * np.r_[1.0, [0.02] * 20, 20.0]
+            x0 += rng.normal(size=N_STATES) * np.r_[1.0, [0.02] * 20, 20.0, [0.0] * (N_STATES - 22)]
             preview = rng.normal(size=ctrl.preview_shape) * 0.05
             pending = rng.uniform(-30.0, 57.0, size=ctrl.n_pending)
             res = c.solve(x0, preview, pending, torque, float(rng.uniform(-20, 20)))
