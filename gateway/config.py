@@ -37,6 +37,7 @@ class LoopConfig:
     max_lag_periods: float = field(default=5.0, metadata=rng(1.0, 1000.0))
     phase_align: bool = True
     phase_margin_ms: float = field(default=0.5, metadata=rng(0.0, 9.0))
+    wake_window_ms: float = field(default=2.0, metadata=rng(0.0, 4.0))
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,10 @@ loop runs on monotonic deadlines (scaled by `loop.time_scale`), calls `GatewayCo
 and sends its frames right after the solve. With `loop.phase_align` the deadlines are
 placed `phase_margin_ms` after the wheel-speed frames' arrival and follow that phase
 slowly (at most 1 % of a period per cycle), so the inputs are fresh when the cycle starts
-and the sensor node's clock may drift against ours without a cycle slip. Send errors
+and the sensor node's clock may drift against ours without a cycle slip; a cycle starts
+on its wheel-speed frame's arrival itself, within `loop.wake_window_ms` of the deadline
+(`gateway.common.clock.FrameWake`), so a frame that comes a little late is still
+answered in its own cycle and one on time is answered at once. Send errors
 (ENOBUFS, ENETDOWN) are counted and reported as the TX fault; the loop keeps going. On
 SocketCAN the kernel receive queue is enlarged to `bus.rx_buffer_bytes`, and frames the
 kernel still drops from it (the Notifier fell behind) are counted every cycle and logged;
@@ -35,7 +38,14 @@ import can
 
 from gateway import realtime
 from gateway.common import log as glog
-from gateway.common.clock import GcWatch, RateKeeper, RateStats, ScaledClock, freeze_heap
+from gateway.common.clock import (
+    FrameWake,
+    GcWatch,
+    RateKeeper,
+    RateStats,
+    ScaledClock,
+    freeze_heap,
+)
 from gateway.common.codec import Codec, FrameError
 from gateway.common.route import RouteMap
 from gateway.common.schema import ConfigError
@@ -47,6 +57,7 @@ from gateway.sdnotify import Notifier
 from gateway.store import LatestValueStore, RxListener
 
 _LOG = logging.getLogger("quadgw.daemon")
+WAKE_ON = "WheelSpeeds"  # the input frame a cycle starts on (the phase alignment follows it)
 
 
 def open_bus(cfg: GatewayConfig) -> can.BusABC:
@@ -127,7 +138,7 @@ class Daemon:
 
     def _follow_phase(self, rate: RateKeeper, deadline: float) -> None:
         """Steer the deadlines towards `phase_margin_ms` after the wheel-speed frame."""
-        sample = self.core.store.get("WheelSpeeds")
+        sample = self.core.store.get(WAKE_ON)
         if sample is None:
             return
         period = self.core.period
@@ -141,13 +152,23 @@ class Daemon:
             rate.shift(-error, period)
             self._aligned = True
 
+    def _frame_wake(self) -> FrameWake | None:
+        """The wake on the wheel-speed frame (`loop.wake_window_ms`), with phase_align."""
+        loop = self.cfg.loop
+        if not loop.phase_align or loop.wake_window_ms <= 0.0:
+            return None
+        return FrameWake(loop.wake_window_ms / 1000.0)
+
     def run(self, duration: float | None = None) -> int:
         """Run until stopped (or `duration` scaled seconds); return the exit code."""
         store = self.core.store
         scale = self.clock.scale
+        wake = self._frame_wake()
         listener = RxListener(store, self.clock.now,
                               tap=self.recorder.record if self.recorder is not None else None,
-                              waited=lambda msg: queue_wait(msg, scale))
+                              waited=lambda msg: queue_wait(msg, scale),
+                              good=None if wake is None else
+                              lambda dec, now: wake.stored(now) if dec.name == WAKE_ON else None)
         rt = realtime.apply(self.cfg.realtime)  # the receive thread inherits these ...
         notifier = can.Notifier(self.bus, [listener], timeout=0.05)
         rt.raise_to_loop(self.cfg.realtime)  # ... and the loop is one priority above it
@@ -168,7 +189,7 @@ class Daemon:
         try:
             with gc_watch:
                 while not self.stop_event.is_set():
-                    deadline = rate.wait()
+                    deadline = rate.wait(wake)
                     woke = self.clock.now()
                     extra = FaultBit.OVERRUN if rate.lagging else FaultBit.NONE
                     if self._tx_failed:

@@ -12,6 +12,9 @@ loop:
   max_lag_periods: 5.0    # a cycle this many periods late counts as lagging (fault)
   phase_align: true       # place the deadlines just after the wheel-speed frames arrive
   phase_margin_ms: 0.5    # ... this long after them (scaled ms)
+  wake_window_ms: 2.0     # with phase_align: a cycle starts when its wheel-speed frame is stored,
+                          # at most this long before its deadline and, while the frame is late, after it
+                          # (scaled ms; 0: on the deadline)
 
 safety:
   corr_max_nm: 15.0       # absolute limit of the torque correction at the motor, N m

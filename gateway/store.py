@@ -85,12 +85,15 @@ class RxListener(can.Listener):
     """Feeds the store from a python-can Notifier; survives errors in its thread.
 
     `waited(msg)`, when given, is how long the frame waited in the receive queue before
-    the Notifier read it (scaled s; see `gateway.rxqueue.queue_wait`)."""
+    the Notifier read it (scaled s; see `gateway.rxqueue.queue_wait`); `good(dec, now)`
+    is called with each frame stored (the loop's wake on its input frame)."""
 
     def __init__(self, store: LatestValueStore, now: Callable[[], float],
                  tap: Callable[[can.Message], None] | None = None,
-                 waited: Callable[[can.Message], float] | None = None) -> None:
+                 waited: Callable[[can.Message], float] | None = None,
+                 good: Callable[[Decoded, float], None] | None = None) -> None:
         self.store, self.now, self.tap, self.waited = store, now, tap, waited
+        self.good = good
         self.errors = 0
         self._rlog = RateLimitedLog(_LOG)
 
@@ -99,7 +102,10 @@ class RxListener(can.Listener):
         try:
             if self.tap is not None:
                 self.tap(msg)
-            self.store.put(msg, self.now(), self.waited(msg) if self.waited else 0.0)
+            now = self.now()
+            res = self.store.put(msg, now, self.waited(msg) if self.waited else 0.0)
+            if self.good is not None and isinstance(res, Decoded):
+                self.good(res, now)
         except Exception as exc:  # never let the Notifier thread die
             self.errors += 1
             self._rlog.warning("listener", "receive error", error=exc, count=self.errors)

@@ -8,6 +8,8 @@ timeout and rate limit tenfold in wall time while the code sees nominal values.
 from __future__ import annotations
 
 import gc
+import math
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -77,6 +79,11 @@ class ScaledClock:
         if delay > 0:
             time.sleep(delay)
 
+    def wait_until(self, event: threading.Event, t: float) -> bool:
+        """Wait until `event` is set or scaled time `t`; True when the event was set."""
+        delay = t * self.scale - (self._wall() - self._t0)
+        return event.wait(delay) if delay > 0 else event.is_set()
+
 
 @dataclass
 class RateStats:
@@ -87,6 +94,35 @@ class RateStats:
     skipped: int = 0
     last_lateness: float = 0.0
     max_lateness: float = 0.0
+
+
+class FrameWake:
+    """Starts a cycle on the arrival of its input frame instead of on the deadline.
+
+    The receive thread calls `stored(t)` when the frame is stored; a frame counts for the
+    cycle whose deadline is less than half a period after it. `RateKeeper.wait` then
+    starts the cycle at that frame, no earlier than `window` before the deadline (the
+    frame came early: at the window's start) and, while it is late, no later than
+    `window` after it (it did not come: the cycle runs on what the store has).
+    """
+
+    def __init__(self, window: float) -> None:
+        self.window = window
+        self.event = threading.Event()
+        self._open_at = -math.inf
+        self._lock = threading.Lock()
+
+    def arm(self, open_at: float) -> None:
+        """Count only frames stored from scaled time `open_at` on."""
+        with self._lock:
+            self._open_at = open_at
+            self.event.clear()
+
+    def stored(self, t: float) -> None:
+        """The input frame was stored at scaled time `t` (receive thread)."""
+        with self._lock:
+            if t >= self._open_at:
+                self.event.set()
 
 
 class RateKeeper:
@@ -102,9 +138,14 @@ class RateKeeper:
         self.next_t = clock.now() + period
         self.stats = RateStats()
 
-    def wait(self) -> float:
-        """Sleep to the next deadline; return it (the cycle's nominal time)."""
-        self.clock.sleep_until(self.next_t)
+    def wait(self, wake: FrameWake | None = None) -> float:
+        """Sleep to the next deadline (with `wake`: to its frame, see `FrameWake`); return
+        the deadline (the cycle's nominal time)."""
+        if wake is None:
+            self.clock.sleep_until(self.next_t)
+        else:
+            self.clock.sleep_until(self.next_t - wake.window)
+            self.clock.wait_until(wake.event, self.next_t + wake.window)
         deadline = self.next_t
         late = self.clock.now() - deadline
         s = self.stats
@@ -118,6 +159,8 @@ class RateKeeper:
             s.skipped += missed
             self.next_t += missed * self.period
         self.next_t += self.period
+        if wake is not None:
+            wake.arm(self.next_t - self.period / 2)
         return deadline
 
     def shift(self, delta: float, limit: float) -> float:

@@ -38,7 +38,8 @@ def test_gw_ident_reports_the_plant_delay() -> None:
     assert last["IdentState"] == 2 and last["IdentEvents"] == 1
     assert last["DelayEstimate"] == pytest.approx(0.09, abs=1e-3)
     assert last["LagEstimate"] == pytest.approx(0.16, abs=2e-3)
-    assert last["CompensatedDelay"] == pytest.approx(cfg.controller.nmpc.delay_s)  # passive: nothing to retime
+    # passive: nothing to retime
+    assert last["CompensatedDelay"] == pytest.approx(cfg.controller.nmpc.delay_s)
 
 
 def test_identification_off_sends_no_gw_ident() -> None:

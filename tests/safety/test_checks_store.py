@@ -107,6 +107,19 @@ def test_listener_stores_and_taps() -> None:
     assert listener.errors == 0
 
 
+def test_listener_reports_each_stored_frame() -> None:
+    """`good` sees the frames stored (the loop's wake), with the time they were read, and
+    not a bad one."""
+    store, seen = _store(), list[tuple[str, float]]()
+    listener = RxListener(store, lambda: 7.0, good=lambda dec, now: seen.append((dec.name, now)))
+    listener.on_message_received(frame(WS))
+    bad = frame(WS)
+    bad.dlc = 3
+    bad.data = bad.data[:3]
+    listener.on_message_received(bad)
+    assert seen == [(WS, 7.0)] and store.checker.stats.bad_total == 1
+
+
 def test_listener_survives_errors(monkeypatch: pytest.MonkeyPatch,
                                   caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.WARNING, logger="quadgw.rx")

@@ -1,0 +1,107 @@
+"""The loop's wake on its input frame (`FrameWake` with `RateKeeper.wait`), on a clock that
+only moves when the loop waits, so the timing is exact and no test depends on the host."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from gateway.common.clock import FrameWake, RateKeeper, ScaledClock
+
+PERIOD = 0.01
+WINDOW = 0.002
+
+
+class StepClock(ScaledClock):
+    """Scaled time that advances only in the loop's waits; the frame arrives at `arrival`
+    (scaled s), stored through `wake` when the waiting clock passes it."""
+
+    def __init__(self, wake: FrameWake) -> None:
+        super().__init__(1.0)
+        self.t = 0.0
+        self.wake = wake
+        self.arrival: float | None = None
+
+    def now(self) -> float:
+        return self.t
+
+    def _advance(self, t: float) -> None:
+        if self.arrival is not None and self.arrival <= t:
+            self.t = max(self.t, self.arrival)
+            self.wake.stored(self.arrival)
+            self.arrival = None
+
+    def sleep_until(self, t: float) -> None:
+        self._advance(t)
+        self.t = max(self.t, t)
+
+    def wait_until(self, event: threading.Event, t: float) -> bool:
+        if event.is_set():
+            return True
+        self._advance(t)
+        if event.is_set():
+            return True
+        self.t = max(self.t, t)
+        return False
+
+
+def _keeper() -> tuple[RateKeeper, StepClock, FrameWake]:
+    wake = FrameWake(WINDOW)
+    clock = StepClock(wake)
+    rate = RateKeeper(clock, PERIOD)
+    rate.wait(wake)  # the first cycle (no frame: at the window's end), arms the wake
+    return rate, clock, wake
+
+
+@pytest.mark.parametrize(("offset", "starts"), [
+    (-0.001, -0.001),          # on time, in the window: the cycle starts at the frame
+    (-0.004, -WINDOW),         # early: at the window's start (the frame is there)
+    (0.0015, 0.0015),          # late, within the window: still answered in its cycle
+    (None, WINDOW),            # lost: at the window's end, on what the store has
+    (0.003, WINDOW),           # later than the window: as lost
+])
+def test_a_cycle_starts_on_its_frame_within_the_window(offset: float | None,
+                                                       starts: float) -> None:
+    rate, clock, wake = _keeper()
+    deadline = rate.next_t
+    clock.arrival = None if offset is None else deadline + offset
+    assert rate.wait(wake) == pytest.approx(deadline)
+    assert clock.t - deadline == pytest.approx(starts)
+    # lateness counts from the deadline; a start inside the window is never an overrun
+    assert rate.stats.last_lateness == pytest.approx(max(starts, 0.0))
+    assert rate.stats.overruns == 0
+
+
+def test_a_frame_of_the_previous_period_does_not_start_the_next_cycle() -> None:
+    rate, clock, wake = _keeper()
+    deadline = rate.next_t
+    clock.arrival = deadline + 0.003  # later than the window: its cycle ran without it
+    rate.wait(wake)
+    clock.wait_until(wake.event, clock.t + 0.001)  # it is stored during that cycle ...
+    assert not wake.event.is_set()  # ... before the next cycle's frames count
+    nxt = rate.next_t
+    clock.arrival = nxt - 0.0005
+    rate.wait(wake)
+    assert clock.t == pytest.approx(nxt - 0.0005)  # the next cycle waited for its own frame
+
+
+def test_without_a_wake_the_cycle_starts_on_the_deadline() -> None:
+    wake = FrameWake(WINDOW)
+    clock = StepClock(wake)
+    rate = RateKeeper(clock, PERIOD)
+    deadline = rate.next_t
+    clock.arrival = deadline - 0.001
+    rate.wait()
+    assert clock.t == pytest.approx(deadline)
+
+
+def test_frame_wake_counts_frames_from_where_it_is_armed() -> None:
+    wake = FrameWake(WINDOW)
+    wake.arm(1.0)
+    wake.stored(0.999)
+    assert not wake.event.is_set()
+    wake.stored(1.0)
+    assert wake.event.is_set()
+    wake.arm(2.0)  # arming clears it
+    assert not wake.event.is_set()
