@@ -322,46 +322,78 @@ class Ocp:
     accel: ca.SX  # 1 x n_nodes
 
 
-def build_ocp(settings: NmpcSettings, params: Model) -> Ocp:
-    """Single-shooting residual of eq 34 as CasADi SX expressions."""
+@dataclass(frozen=True)
+class _Setup:
+    """What the residual's builders share: grid, layout, symbols and the inputs."""
+
+    grid: Grid
+    layout: ParamLayout
+    u: Any
+    p: Any
+    model: PredictionModel
+    steps: list[Any]  # each substep's length (the delay's from the parameters)
+    inputs: Any  # the motor command of each control interval: pending, then T_req + u
+    road: Any  # 8 x n_nodes
+
+
+def _model_of(params: Model, p: Any, layout: ParamLayout) -> PredictionModel:
+    """The prediction model, the motor lag read from the packed parameters `p`."""
+    return (_Quadricycle(params, lag=p[layout.motor_lag]) if isinstance(params, ModelParams)
+            else params)
+
+
+def _setup(settings: NmpcSettings, params: Model, sym: Any) -> _Setup:
     grid = make_grid(settings, params)
     layout = ParamLayout(grid.n_nodes, grid.n_pending,
                          N_STATES if isinstance(params, ModelParams) else params.n_states)
-    u = ca.SX.sym("u", grid.n_controls)
-    p = ca.SX.sym("p", layout.size)
-    model = (_Quadricycle(params, lag=p[layout.motor_lag]) if isinstance(params, ModelParams)
-             else params)
+    u = sym.sym("u", grid.n_controls)
+    p = sym.sym("p", layout.size)
+    model = _model_of(params, p, layout)
     delay_h = p[layout.delay_h]
-    x = p[layout.x0]
-    road = ca.reshape(p[layout.preview], 8, grid.n_nodes)  # column k = node k (row-major rows)
-    pending = p[layout.pending]
-    t_req = p[layout.torque_request]
-    inputs = ca.vertcat(pending, t_req + u)
-    a_ref = model.reference(t_req, x[0])  # eq 37
-    states = [x]
-    for j, h in enumerate(grid.sub_h):
-        hj: Any = h
-        if j < grid.first_horizon_node:  # a delay interval: run-time length
-            hj = delay_h[grid.sub_input[j]] / grid.delay_sub
-        x = _rk4(x, inputs[grid.sub_input[j]], road[:, j], road[:, j + 1], hj, model, t_req)
-        states.append(x)
-    accel = [model.accel(s, t_req) for s in states]
-    sq = ca.sqrt(p[layout.weights])  # q_acc, q_terminal, r_du, r_u, q_speed
-    v_ref0 = states[0][0] + p[layout.speed_offset]
-    t_delay = ca.sum1(delay_h) if grid.n_pending else 0.0
+    steps = [delay_h[grid.sub_input[j]] / grid.delay_sub if j < grid.first_horizon_node
+             else h for j, h in enumerate(grid.sub_h)]  # a delay interval: run-time length
+    inputs = ca.vertcat(p[layout.pending], p[layout.torque_request] + u)
+    road = ca.reshape(p[layout.preview], 8, grid.n_nodes)  # column k = node k
+    return _Setup(grid, layout, u, p, model, steps, inputs, road)
+
+
+def _rows(st: _Setup, speed: list[Any], accel: list[Any], u_part: Any, prev: Any,
+          a_ref: Any, v_ref0: Any) -> Any:
+    """The residual of eq 34 from the nodes' speeds and accelerations; with their
+    sensitivities to U instead (and `a_ref`, `v_ref0`, `prev` zero, `u_part` the
+    identity), its Jacobian."""
+    grid, p, lay = st.grid, st.p, st.layout
+    sq = ca.sqrt(p[lay.weights])  # q_acc, q_terminal, r_du, r_u, q_speed
+    t_delay = ca.sum1(p[lay.delay_h]) if grid.n_pending else 0.0
     times = grid.node_times - grid.node_times[grid.first_horizon_node]
     res = []
     for j in range(grid.first_horizon_node, grid.n_nodes - 1):
         res.append(sq[0] * math.sqrt(grid.sub_h[j]) * (accel[j] - a_ref))
     for j in range(grid.first_horizon_node + 1, grid.n_nodes):
         res.append(sq[4] * math.sqrt(grid.sub_h[j - 1])
-                   * (states[j][0] - v_ref0 - a_ref * (t_delay + float(times[j]))))
+                   * (speed[j] - v_ref0 - a_ref * (t_delay + float(times[j]))))
     res.append(sq[1] * (accel[-1] - a_ref))
-    du = u - ca.vertcat(p[layout.prev_correction], u[:-1])
-    res.append(sq[2] * du)
-    res.append(sq[3] * u)
-    return Ocp(grid, params, layout, u, p, ca.vertcat(*res), ca.horzcat(*states),
-               ca.horzcat(*accel))
+    res.append(sq[2] * (u_part - ca.vertcat(prev, u_part[:-1, :])))
+    res.append(sq[3] * u_part)
+    return ca.vertcat(*res)
+
+
+def build_ocp(settings: NmpcSettings, params: Model) -> Ocp:
+    """Single-shooting residual of eq 34 as CasADi SX expressions."""
+    st = _setup(settings, params, ca.SX)
+    p, lay, grid, model = st.p, st.layout, st.grid, st.model
+    x = p[lay.x0]
+    t_req = p[lay.torque_request]
+    a_ref = model.reference(t_req, x[0])  # eq 37
+    states = [x]
+    for j, hj in enumerate(st.steps):
+        x = _rk4(x, st.inputs[grid.sub_input[j]], st.road[:, j], st.road[:, j + 1], hj, model,
+                 t_req)
+        states.append(x)
+    accel = [model.accel(s, t_req) for s in states]
+    res = _rows(st, [s[0] for s in states], accel, st.u, p[lay.prev_correction], a_ref,
+                states[0][0] + p[lay.speed_offset])
+    return Ocp(grid, params, lay, st.u, p, res, ca.horzcat(*states), ca.horzcat(*accel))
 
 
 def weight_vector(settings: NmpcSettings) -> FloatArray:

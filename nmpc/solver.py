@@ -1,12 +1,16 @@
 """Real-time iteration of the eq 34 OCP: condensed single-shooting Gauss-Newton SQP.
 
 At construction the residual r(U, p) of `nmpc.ocp` (integration through the powertrain
-delay, then the horizon) is built as CasADi SX, together with H = J'J and g = J'r, and
-compiled to C through `gateway.common.casadi_build.compiled`; the box QP of each Gauss-Newton
-step is a CasADi conic built once. Both are evaluated through CasADi function buffers
-over preallocated numpy arrays, so a call allocates no DM. Each `solve` shifts the
-previous solution onto the new grid, runs `iterations` Gauss-Newton steps (1 by
-default: the real-time iteration) and returns the first correction.
+delay, then the horizon) is built, together with H = J'J and g = J'r, as the compact MX
+functions of `nmpc.sensitivity` (one RK4 substep, with forward sensitivities, called along
+the horizon: a tenth of the machine code of the spelled-out SX form, which a cycle after a
+sleep has to load from a cold cache), and compiled to C through
+`gateway.common.casadi_build.compiled`; an OCP given by the caller is differentiated as
+SX. The box QP of each Gauss-Newton step is a CasADi conic built once. All are evaluated
+through CasADi function buffers over preallocated numpy arrays, so a call allocates no
+DM. Each `solve` shifts the previous solution onto the new grid, runs `iterations`
+Gauss-Newton steps (1 by default: the real-time iteration) and returns the first
+correction.
 
 QP plugin: daqp (dual active set, exact on a box QP, silent) is the default; osqp
 (ADMM, inexact on near-zero costs), qpoases (prints a banner) and hpipm (stale through a
@@ -46,6 +50,7 @@ from nmpc.ocp import (
     shift_sequence,
     weight_vector,
 )
+from nmpc.sensitivity import gauss_newton_function, residual_function
 
 __all__ = ["NmpcSettings", "RtiController", "SolveResult"]
 
@@ -124,11 +129,14 @@ def _build(s: NmpcSettings, p: ModelParams, ocp: Ocp | None
     if ocp is None and key in _BUILT:
         return _BUILT[key]
     o = ocp or build_ocp(s, p)
-    jac = ca.jacobian(o.residual, o.u)
-    gn = ca.Function("quadgw_nmpc_gn", [o.u, o.p],
-                     [o.residual, ca.densify(ca.mtimes(jac.T, jac)),
-                      ca.densify(ca.mtimes(jac.T, o.residual))])
-    res = ca.Function("quadgw_nmpc_res", [o.u, o.p], [o.residual])
+    if ocp is None:  # one compiled substep called along the horizon (nmpc.sensitivity)
+        gn, res = gauss_newton_function(s, p), residual_function(s, p)
+    else:
+        jac = ca.jacobian(o.residual, o.u)
+        gn = ca.Function("quadgw_nmpc_gn", [o.u, o.p],
+                         [o.residual, ca.densify(ca.mtimes(jac.T, jac)),
+                          ca.densify(ca.mtimes(jac.T, o.residual))])
+        res = ca.Function("quadgw_nmpc_res", [o.u, o.p], [o.residual])
     cache = Path(s.cache_dir) if s.cache_dir else None
     built = (o, compiled(gn, cache, s.compile), compiled(res, cache, s.compile),
              ca.Function("quadgw_nmpc_predict", [o.u, o.p], [o.states, o.accel]))
