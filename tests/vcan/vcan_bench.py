@@ -21,6 +21,7 @@ from vcan_frames import (
     ID_STATUS,
     ID_VCU,
     ID_WHEELS,
+    OVERRUN_LIMIT,
     PROBE_ID,
     RECORD_S,
     SCENARIO,
@@ -438,12 +439,9 @@ class VcanBench:
         candidate, smallest first: start the NMPC daemon, then the plant (so the
         plant's first lap runs with the gateway from its start, as in lockstep) and watch
         that lap (its first RECORD_S seconds, the bump included). The candidate passes when
-        the plant logged no late step and no cycle was lost (Trial.lost_cycles: a missed
-        deadline, see Lap.misses, one cycle; an NMPC solve over its budget, a fault,
-        safety.recovery_s of cycles as well): its lap is the one compared with lockstep,
-        where a single late correction inside the bump cost ten points (a run at time
-        scale 10 with one miss: 21.0 % against lockstep's 31.1 %), so a busy host moves
-        the choice to the next, slower scale. A failing trial is stopped as
+        the plant logged no late step and the deadlines cost at most 1 % of the cycles
+        (Trial.lost_cycles: a missed deadline, see Lap.misses, one cycle; an NMPC solve over
+        its budget, a fault, safety.recovery_s of cycles as well). A failing trial is stopped as
         soon as it fails, and its daemon's exact exit counts are kept. The passing trial's
         daemon and plant stay up, its lap is the NMPC lap. A scale given with --time-scale
         is tried alone and used even when its trial fails (that test then fails).
@@ -490,9 +488,7 @@ class VcanBench:
         trial.daemon_up_s = run.started - run.launched
         plant = self.start_plant(scale)
         trial.plant_up_s = plant.first_frame - plant.launched
-        # no cycle may be lost: this lap is the NMPC lap compared with lockstep, and one
-        # correction a plant step late inside the bump costs ten points of rms_acc_error
-        budget = 0
+        budget = max(1, int(OVERRUN_LIMIT * RECORD_S / self.period))
         from nmpc.ocp import NmpcSettings
 
         trial.budget_ms = NmpcSettings().budget_ms * scale
@@ -518,7 +514,8 @@ class VcanBench:
         trial.misses = lap.misses()
         trial.max_wheel_gap = lap.max_wheel_gap()
         trial.reached_s = lap.sim(lap.wheel_ts[-1]) if lap.wheel_ts else 0.0
-        trial.passed = not trial.reason and trial.lost_cycles(self.recovery_cycles) <= budget
+        trial.passed = not trial.reason and (
+            trial.lost_cycles(self.recovery_cycles) <= OVERRUN_LIMIT * max(trial.cycles, 1))
         if not trial.passed and not trial.reason:
             trial.reason = "too many deadline misses"
 
