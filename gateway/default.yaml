@@ -43,7 +43,7 @@ controller:
   twist_gain_rate: 20.0   # drivetrain twist observer (model.halfshaft_stiffness > 0 only): gain of the
                           # measured twist rate's innovation (motor speed / gear ratio - rear wheels' mean), 1/s
   twist_gain: 0.5         # ... and on the twist, below 1 (0 and 0: open loop)
-  nmpc:                   # the NMPC (nmpc/ocp.py: NmpcSettings); weights from `quadgw tune` on zebra-bump
+  nmpc:                   # the NMPC (nmpc/ocp.py: NmpcSettings); chosen on the robustness matrix (README)
     steps: [0.01, 0.01, 0.01, 0.01, 0.05, 0.05, 0.05, 0.05]  # horizon after the delay, s
     substep: 0.01         # RK4 substep, s
     iterations: 1         # Gauss-Newton iterations per cycle (real-time iteration)
@@ -52,7 +52,10 @@ controller:
     q_terminal: 0.01      # terminal acceleration error
     r_du: 0.0003          # change of correction
     r_u: 1.0e-06          # correction
-    q_speed: 1000.0       # speed lost against the reference speed
+    q_speed: 0.0          # speed lost against the reference speed (0: eq 35, the acceleration alone;
+                          # giving the speed back after a bump is an acceleration nobody asked for)
+    lash_rate_weight: 0.0001  # motor torque rate while near zero torque, where the drivetrain crosses
+    lash_band_nm: 2.0     # its backlash (... this wide, N m): cross seldom and slowly (0: off)
     corr_max: 15.0        # never above safety.corr_max_nm
     delay_s: 0.13         # delay compensated: inverter 100 ms + frame transport + drivetrain take-up
     budget_ms: 5.0        # a slower solve is a failure: zero correction, warm start reset

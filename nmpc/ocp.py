@@ -30,7 +30,9 @@ the previous applied correction; sqrt(r_u) times each correction; and, as a seco
 of z in eq 34, the speed error v - v_ref at every horizon node weighted by sqrt(q_speed*h),
 where v_ref(t) = v0 + speed_offset + a_ref*t continues the driver's reference speed (eq 37
 integrated by the gateway; `speed_offset` is how far the vehicle has fallen behind it), so
-that the speed lost on a bump is given back. Decision variables: one
+that the speed lost on a bump is given back (q_speed 0, the packaged value, is eq 35's
+acceleration alone); and, with `lash_rate_weight` > 0, the lash-zone rate term
+(`lash_rate_row`). Decision variables: one
 piecewise-constant correction per control step, bounded by +-corr_max and by the motor
 limits on request plus correction (eq 38).
 
@@ -102,9 +104,11 @@ class NmpcSettings:
     q_terminal: float = field(default=0.01, metadata=rng(0.0, 1e9))
     r_du: float = field(default=3e-4, metadata=rng(0.0, 1e9))
     r_u: float = field(default=1e-6, metadata=rng(0.0, 1e9))
-    q_speed: float = field(default=1000.0, metadata=rng(0.0, 1e9))
+    q_speed: float = field(default=0.0, metadata=rng(0.0, 1e9))
     corr_max: float = field(default=15.0, metadata=rng(0.0, 2000.0))
     lash_margin: float | None = field(default=None, metadata=rng(0.0, 2000.0))
+    lash_rate_weight: float = field(default=1e-4, metadata=rng(0.0, 1e9))
+    lash_band_nm: float = field(default=2.0, metadata=rng(1e-3, 1000.0))
     delay_s: float | None = field(default=None, metadata=rng(0.0, 1.0))
     max_delay_s: float | None = field(default=None, metadata=rng(0.0, 1.0))
     loop_dt: float = field(default=0.01, metadata=rng(1e-3, 0.1))
@@ -378,6 +382,34 @@ def _rows(st: _Setup, speed: list[Any], accel: list[Any], u_part: Any, prev: Any
     return ca.vertcat(*res)
 
 
+def lash_rate_row(torque: Any, command: Any, lag: Any, h: float, settings: NmpcSettings) -> Any:
+    """The lash-zone rate residual of one horizon substep (not in the paper).
+
+    sqrt(lash_rate_weight * h) * w(T_m) * dT_m/dt, with dT_m/dt = (command - T_m) / lag
+    (eq 27) and w(T) = exp(-(T / lash_band_nm)^2 / 2): the motor torque's rate while it is
+    near zero, where the drivetrain crosses its backlash. The rigid model of section 6.2
+    cannot predict the jolt of a crossing; this term makes the controller cross seldom
+    and slowly, as a drivability function limits the torque rate in the lash zone.
+    """
+    w = ca.exp(-0.5 * (torque / settings.lash_band_nm) ** 2)
+    return math.sqrt(settings.lash_rate_weight * h) * w * (command - torque) / lag
+
+
+def has_lash_rows(st: _Setup, settings: NmpcSettings) -> bool:
+    """Whether the residual has the lash-zone rows (the quadricycle's model, weight > 0)."""
+    return settings.lash_rate_weight > 0.0 and isinstance(st.model, _Quadricycle)
+
+
+def lash_rows(st: _Setup, states: list[Any], settings: NmpcSettings) -> list[Any]:
+    """`lash_rate_row` of every horizon substep (none without `has_lash_rows`), from the
+    motor torque at the substep's start (`states`: one state vector per node)."""
+    if not has_lash_rows(st, settings):
+        return []
+    grid, lag = st.grid, st.p[st.layout.motor_lag]
+    return [lash_rate_row(states[j][IX_TM], st.inputs[grid.sub_input[j]], lag, grid.sub_h[j],
+                          settings) for j in range(grid.first_horizon_node, grid.n_nodes - 1)]
+
+
 def build_ocp(settings: NmpcSettings, params: Model) -> Ocp:
     """Single-shooting residual of eq 34 as CasADi SX expressions."""
     st = _setup(settings, params, ca.SX)
@@ -393,6 +425,7 @@ def build_ocp(settings: NmpcSettings, params: Model) -> Ocp:
     accel = [model.accel(s, t_req) for s in states]
     res = _rows(st, [s[0] for s in states], accel, st.u, p[lay.prev_correction], a_ref,
                 states[0][0] + p[lay.speed_offset])
+    res = ca.vertcat(res, *lash_rows(st, states, settings))
     return Ocp(grid, params, lay, st.u, p, res, ca.horzcat(*states), ca.horzcat(*accel))
 
 

@@ -120,7 +120,7 @@ _BUILT: dict[tuple[Any, ...], tuple[Ocp, ca.Function, ca.Function, ca.Function]]
 
 def _structure_key(s: NmpcSettings, p: ModelParams) -> tuple[Any, ...]:
     return (s.steps, s.substep, s.delay(p), s.n_pending(p), s.loop_dt, s.compile, s.cache_dir,
-            p)
+            p, s.lash_rate_weight, s.lash_band_nm)
 
 
 def _build(s: NmpcSettings, p: ModelParams, ocp: Ocp | None

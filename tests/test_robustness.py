@@ -56,6 +56,15 @@ def test_generated_bump_enters_at_the_target_speed_after_the_release() -> None:
     assert scen.route.station[-1] > scen.spec.event_end_m
 
 
+@pytest.mark.parametrize("speed_kmh", [45.0, 60.0])
+def test_generated_bump_route_covers_the_whole_drive(speed_kmh: float) -> None:
+    """At the fastest speeds a matrix allows, the car coasts past 120 m before the run
+    ends: the route must be longer than the drive (a shorter one is an error)."""
+    scen = bump_scenario(BumpSpec(0.015, 0.6, speed_kmh))
+    top = speed_kmh / 3.6
+    assert scen.route.station[-1] > scen.spec.start_station_m + top * scen.spec.duration_s
+
+
 def test_harm_and_summary() -> None:
     results = [_result("a", "nominal", "training", 0.8), _result("b", "nominal", "held-out", 1.02),
                _result("c", "x", "held-out", 1.0 + HARM_PCT / 200)]

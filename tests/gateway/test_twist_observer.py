@@ -87,7 +87,10 @@ def test_observer_tracks_the_plants_twist_while_the_nmpc_crosses_the_lash() -> N
     base = load_config()
     errs = {}
     for gains in ((20.0, 0.5), (0.0, 0.0)):
-        cfg = replace(base, controller=replace(base.controller, model=LASH,
+        # an NMPC that takes the drivetrain across its lash again and again (the speed
+        # term on, no lash-zone rate term), so the observer is tested where it is hardest
+        nmpc = replace(base.controller.nmpc, q_speed=1000.0, lash_rate_weight=0.0)
+        cfg = replace(base, controller=replace(base.controller, model=LASH, nmpc=nmpc,
                                                twist_gain_rate=gains[0], twist_gain=gains[1]))
         ctrl = make_controller(cfg, 0.01)
         assert isinstance(ctrl, NmpcController)

@@ -19,6 +19,7 @@ def _solve(ctrl: RtiController, pending_tail: np.ndarray) -> np.ndarray:
     pad = np.full(ctrl.n_pending - len(pending_tail), 99.0)  # unused: zero-length intervals
     pending = np.concatenate((pad, pending_tail))
     x0 = steady_state(SPEED, float(pending_tail[0]), ctrl.params)
+    ctrl.reset()  # the same (cold) start for every controller compared
     res = ctrl.solve(x0, bump_preview(ctrl, 0.22), pending, -1.5, 0.0)
     assert res.ok and not ctrl.failures
     lo, hi = ctrl.bounds(-1.5)

@@ -15,6 +15,8 @@ CASES = [
     (NmpcSettings(delay_s=0.13), ModelParams()),  # the packaged rigid drivetrain
     (NmpcSettings(delay_s=0.11, iterations=3), ModelParams(halfshaft_stiffness=3500.0)),
     (NmpcSettings(steps=(0.01, 0.05), substep=0.02, delay_s=0.0), ModelParams()),  # no delay
+    # the lash-zone rate rows, a band wide enough that they weigh on every point
+    (NmpcSettings(delay_s=0.13, lash_rate_weight=1.0, lash_band_nm=20.0), ModelParams()),
 ]
 
 
