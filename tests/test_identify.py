@@ -91,3 +91,19 @@ def test_no_excitation_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str
 def test_unreadable_trace_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["identify", str(tmp_path / "missing.log")]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_online_identification_gives_the_reduction_back_from_the_second_lap() -> None:
+    """On a plant whose pure delay is 20 ms longer than the configured one, the looped
+    zebra-bump run with identification on reaches, from its second lap, at least 80 % of
+    the reduction the NMPC gets on the nominal plant; with the configured delay kept, it
+    gets far less (the identification is what makes the difference)."""
+    from gateway.tools.bench_identify import bench_online
+
+    out = bench_online(load_config(), plant_delay_s=0.12, laps=2)
+    nominal = out["reduction_pct_nominal_plant_configured_delay"]
+    assert nominal > 10.0
+    assert out["reduction_pct_this_plant_configured_delay"] < 0.6 * nominal
+    assert out["min_share_of_nominal_from_lap_2_pct"] >= 80.0
+    assert out["compensated_delay_end_s"] == pytest.approx(0.15, abs=0.005)
+    assert out["estimate_history"][-1]["confident"]
