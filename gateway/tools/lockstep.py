@@ -16,6 +16,7 @@ each lap's start and end).
 
 from __future__ import annotations
 
+import collections
 import itertools
 import time
 from collections.abc import Callable
@@ -39,6 +40,54 @@ if TYPE_CHECKING:
 
 _CHANNELS = itertools.count()
 LOCKSTEP_BUDGET_MS = 1e4
+
+
+def _copy(msg: can.Message, channel: str, is_rx: bool) -> can.Message:
+    """A receiver's own copy of `msg` (what python-can's virtual bus makes with deepcopy,
+    at a tenth of its cost: the payload is copied, the rest is immutable)."""
+    return can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id,
+                       is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                       is_error_frame=msg.is_error_frame, channel=channel, dlc=msg.dlc,
+                       data=bytearray(msg.data), is_fd=msg.is_fd, is_rx=is_rx,
+                       bitrate_switch=msg.bitrate_switch,
+                       error_state_indicator=msg.error_state_indicator, check=False)
+
+
+class LockstepBus(can.BusABC):
+    """One node's end of the lockstep's in-process bus: the python-can virtual bus's
+    semantics (each frame to every other node, and to the sender with
+    `receive_own_messages`, in send order, timestamps kept, `is_rx` set) without its
+    locks and deep copies. Not thread-safe: lockstep runs in one thread."""
+
+    def __init__(self, channel: str, nodes: list[LockstepBus],
+                 receive_own_messages: bool = False) -> None:
+        self.channel_info = channel
+        self._name, self._nodes, self._own = channel, nodes, receive_own_messages
+        self._queue: collections.deque[can.Message] = collections.deque()
+        nodes.append(self)
+        super().__init__(channel)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Queue a copy of `msg` for every receiver."""
+        for node in self._nodes:
+            if node is not self:
+                node._queue.append(_copy(msg, self._name, True))
+            elif self._own:
+                node._queue.append(_copy(msg, self._name, False))
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """The next frame, or None at once when there is none (simulated time does not
+        wait)."""
+        return self._queue.popleft() if self._queue else None
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self.recv(timeout), False
+
+    def shutdown(self) -> None:
+        """Leave the bus."""
+        if self in self._nodes:
+            self._nodes.remove(self)
+        super().shutdown()
 
 
 @dataclass
@@ -84,9 +133,9 @@ def run_lockstep(cfg: GatewayConfig, scenario: Scenario, plant_params: PlantPara
         cfg.controller, nmpc=replace(cfg.controller.nmpc, budget_ms=LOCKSTEP_BUDGET_MS)))
 
     channel = f"quadgw-lockstep-{next(_CHANNELS)}"
-    plant_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-    gw_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True,
-                     receive_own_messages=True)
+    nodes: list[LockstepBus] = []
+    plant_bus = LockstepBus(channel, nodes)
+    gw_bus = LockstepBus(channel, nodes, receive_own_messages=True)
     try:
         codec = Codec()
         store = LatestValueStore(rx_checker(cfg, codec))
