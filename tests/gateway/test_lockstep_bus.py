@@ -8,14 +8,15 @@ from gateway.tools.lockstep import LockstepBus
 
 
 def _frames(bus: can.BusABC) -> list[tuple[object, ...]]:
-    out = []
+    out: list[tuple[object, ...]] = []
     while (msg := bus.recv(0)) is not None:
         out.append((msg.arbitration_id, bytes(msg.data), msg.timestamp, msg.is_rx, msg.dlc,
                     msg.channel))
     return out
 
 
-def _exchange(plant: can.BusABC, gw: can.BusABC) -> tuple[list[object], list[object]]:
+def _exchange(plant: can.BusABC, gw: can.BusABC,
+              ) -> tuple[list[tuple[object, ...]], list[tuple[object, ...]]]:
     for k in range(5):
         plant.send(can.Message(arbitration_id=0x200 + k, data=bytes([k] * 8),
                                is_extended_id=False, timestamp=0.01 * k))
