@@ -84,7 +84,6 @@ class PlantNode:
         self.dt = params.integration.step_s
         self.specs = self._schedule()
         self._ranges = {s.name: self._signal_ranges(s.name) for s in self.specs}
-        self._defs = {s.name: self.codec.db.get_message_by_name(s.name) for s in self.specs}
         self._builders: dict[str, Callable[[], dict[str, float]]] = {
             "VCU_TorqueRequest": self._vcu, "INV_Feedback": self._inv,
             "WheelSpeeds": self._wss, "SuspensionTravel": self._susp, "IMU_Accel": self._imu,
@@ -239,10 +238,8 @@ class PlantNode:
                     values[key] = min(max(v, lo), hi)
             if spec.protected:
                 msg = self._protected(spec, values)
-            else:  # fast path: values are already clipped to the DBC ranges
-                data = self._defs[spec.name].encode(values, strict=False)
-                msg = can.Message(arbitration_id=spec.frame_id, data=data,
-                                  is_extended_id=False, timestamp=self.t, dlc=spec.dlc)
+            else:  # values are already clipped to the DBC ranges
+                msg = self.codec.encode(name, values, timestamp=self.t)
             try:
                 self.bus.send(msg)
                 self.frames_sent += 1
