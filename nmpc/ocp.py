@@ -338,6 +338,7 @@ class _Setup:
     steps: list[Any]  # each substep's length (the delay's from the parameters)
     inputs: Any  # the motor command of each control interval: pending, then T_req + u
     road: Any  # 8 x n_nodes
+    settings: NmpcSettings
 
 
 def _model_of(params: Model, p: Any, layout: ParamLayout) -> PredictionModel:
@@ -358,7 +359,7 @@ def _setup(settings: NmpcSettings, params: Model, sym: Any) -> _Setup:
              else h for j, h in enumerate(grid.sub_h)]  # a delay interval: run-time length
     inputs = ca.vertcat(p[layout.pending], p[layout.torque_request] + u)
     road = ca.reshape(p[layout.preview], 8, grid.n_nodes)  # column k = node k
-    return _Setup(grid, layout, u, p, model, steps, inputs, road)
+    return _Setup(grid, layout, u, p, model, steps, inputs, road, settings)
 
 
 def _rows(st: _Setup, speed: list[Any], accel: list[Any], u_part: Any, prev: Any,
@@ -395,19 +396,22 @@ def lash_rate_row(torque: Any, command: Any, lag: Any, h: float, settings: NmpcS
     return math.sqrt(settings.lash_rate_weight * h) * w * (command - torque) / lag
 
 
-def has_lash_rows(st: _Setup, settings: NmpcSettings) -> bool:
-    """Whether the residual has the lash-zone rows (the quadricycle's model, weight > 0)."""
-    return settings.lash_rate_weight > 0.0 and isinstance(st.model, _Quadricycle)
-
-
-def lash_rows(st: _Setup, states: list[Any], settings: NmpcSettings) -> list[Any]:
-    """`lash_rate_row` of every horizon substep (none without `has_lash_rows`), from the
-    motor torque at the substep's start (`states`: one state vector per node)."""
-    if not has_lash_rows(st, settings):
+def lash_substeps(st: _Setup) -> list[tuple[int, int, float]]:
+    """(node j, control interval k, length h) of every horizon substep that has a lash-zone
+    row: all of them on the quadricycle's model with `lash_rate_weight` > 0, else none."""
+    if st.settings.lash_rate_weight <= 0.0 or not isinstance(st.model, _Quadricycle):
         return []
-    grid, lag = st.grid, st.p[st.layout.motor_lag]
-    return [lash_rate_row(states[j][IX_TM], st.inputs[grid.sub_input[j]], lag, grid.sub_h[j],
-                          settings) for j in range(grid.first_horizon_node, grid.n_nodes - 1)]
+    grid = st.grid
+    return [(j, grid.sub_input[j], grid.sub_h[j])
+            for j in range(grid.first_horizon_node, grid.n_nodes - 1)]
+
+
+def lash_rows(st: _Setup, states: list[Any]) -> list[Any]:
+    """`lash_rate_row` of every `lash_substeps` entry, from the motor torque at the
+    substep's start (`states`: one state vector per node)."""
+    lag = st.p[st.layout.motor_lag]
+    return [lash_rate_row(states[j][IX_TM], st.inputs[k], lag, h, st.settings)
+            for j, k, h in lash_substeps(st)]
 
 
 def build_ocp(settings: NmpcSettings, params: Model) -> Ocp:
@@ -425,7 +429,7 @@ def build_ocp(settings: NmpcSettings, params: Model) -> Ocp:
     accel = [model.accel(s, t_req) for s in states]
     res = _rows(st, [s[0] for s in states], accel, st.u, p[lay.prev_correction], a_ref,
                 states[0][0] + p[lay.speed_offset])
-    res = ca.vertcat(res, *lash_rows(st, states, settings))
+    res = ca.vertcat(res, *lash_rows(st, states))
     return Ocp(grid, params, lay, st.u, p, res, ca.horzcat(*states), ca.horzcat(*accel))
 
 

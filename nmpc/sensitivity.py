@@ -29,9 +29,9 @@ from nmpc.ocp import (
     _rows,
     _Setup,
     _setup,
-    has_lash_rows,
     lash_rate_row,
     lash_rows,
+    lash_substeps,
 )
 
 
@@ -63,27 +63,22 @@ def _unit_row(k: int, m: int) -> ca.DM:
     return row
 
 
-def _lash_jacobian(st: _Setup, nodes: list[tuple[Any, Any]], settings: NmpcSettings,
-                   ) -> list[Any]:
+def _lash_jacobian(st: _Setup, nodes: list[tuple[Any, Any]]) -> list[Any]:
     """Rows of the Jacobian of `nmpc.ocp.lash_rows`: the chain rule through the motor
     torque's sensitivity and the command's (exact, like the SX form's)."""
-    grid, m = st.grid, st.grid.n_controls
-    if not has_lash_rows(st, settings):
-        return []
-    tm, cmd, lag = ca.SX.sym("tm"), ca.SX.sym("cmd"), ca.SX.sym("lag")
+    m, lag = st.grid.n_controls, st.p[st.layout.motor_lag]
+    tm, cmd, lag_sym = ca.SX.sym("tm"), ca.SX.sym("cmd"), ca.SX.sym("lag")
     rows = []
-    for j in range(grid.first_horizon_node, grid.n_nodes - 1):
-        r = lash_rate_row(tm, cmd, lag, grid.sub_h[j], settings)
-        grad = ca.Function("g", [tm, cmd, lag], [ca.jacobian(r, ca.vertcat(tm, cmd))])
+    for j, k, h in lash_substeps(st):
+        r = lash_rate_row(tm, cmd, lag_sym, h, st.settings)
+        grad = ca.Function("g", [tm, cmd, lag_sym], [ca.jacobian(r, ca.vertcat(tm, cmd))])
         x, s = nodes[j]
-        k = grid.sub_input[j]
-        g = grad(x[IX_TM], st.inputs[k], st.p[st.layout.motor_lag])
-        rows.append(g[0] * s[IX_TM, :] + g[1] * _unit_row(k - grid.n_pending, m))
+        g = grad(x[IX_TM], st.inputs[k], lag)
+        rows.append(g[0] * s[IX_TM, :] + g[1] * _unit_row(k - st.grid.n_pending, m))
     return rows
 
 
-def _horizon(st: _Setup, params: Model, with_jacobian: bool,
-             settings: NmpcSettings) -> tuple[Any, Any]:
+def _horizon(st: _Setup, params: Model, with_jacobian: bool) -> tuple[Any, Any]:
     """The residual (and its Jacobian, else None) as MX over U and P."""
     grid, lay, p = st.grid, st.layout, st.p
     m, first = grid.n_controls, grid.first_horizon_node
@@ -113,18 +108,18 @@ def _horizon(st: _Setup, params: Model, with_jacobian: bool,
         else:
             accel.append(out(xn, p))
     res = _rows(st, speed, accel, st.u, p[lay.prev_correction], a_ref, v_ref0)
-    res = ca.vertcat(res, *lash_rows(st, [xn for xn, _ in nodes], settings))
+    res = ca.vertcat(res, *lash_rows(st, [xn for xn, _ in nodes]))
     if not with_jacobian:
         return res, None
     d_speed = [sn[0, :] for _, sn in nodes]
     jac = _rows(st, d_speed, d_accel, ca.MX.eye(m), zero, 0.0, 0.0)
-    return res, ca.vertcat(jac, *_lash_jacobian(st, nodes, settings))
+    return res, ca.vertcat(jac, *_lash_jacobian(st, nodes))
 
 
 def gauss_newton_function(settings: NmpcSettings, params: Model) -> ca.Function:
     """(U, P) -> (r, J'J, J'r) of eq 34, from the calls of the compact substeps."""
     st = _setup(settings, params, ca.MX)
-    res, jac = _horizon(st, params, with_jacobian=True, settings=settings)
+    res, jac = _horizon(st, params, with_jacobian=True)
     return ca.Function("quadgw_nmpc_gn", [st.u, st.p],
                        [res, ca.densify(ca.mtimes(jac.T, jac)),
                         ca.densify(ca.mtimes(jac.T, res))])
@@ -133,7 +128,7 @@ def gauss_newton_function(settings: NmpcSettings, params: Model) -> ca.Function:
 def residual_function(settings: NmpcSettings, params: Model) -> ca.Function:
     """(U, P) -> r of eq 34, from the calls of the compact RK4 substep."""
     st = _setup(settings, params, ca.MX)
-    res, _ = _horizon(st, params, with_jacobian=False, settings=settings)
+    res, _ = _horizon(st, params, with_jacobian=False)
     return ca.Function("quadgw_nmpc_res", [st.u, st.p], [res])
 
 
