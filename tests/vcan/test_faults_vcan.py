@@ -44,6 +44,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import pytest
+from vcan_frames import is_subsequence, softnet_dropped
 
 from gateway.common.codec import Codec, Decoded, FrameError
 from gateway.config import load_config
@@ -459,8 +460,19 @@ def test_sigterm_zero_last_frame_and_complete_trace(bench: VcanBench) -> None:
     last = bench.codec.decode(sent[-1].message())
     assert isinstance(last, Decoded) and last.name == "GW_TorqueCorrection", last
     assert last.values["TorqueCorrection"] == 0.0 and last.values["CorrectionActive"] == 0.0
+    # ... and on the bus, but for frames the kernel dropped from its input backlog (on vcan
+    # a sent frame reaches the other sockets only through it: see `softnet_dropped`)
     on_bus = [f.data for f in bench.since(run.launched, ID_CORRECTION) if own(bench, f)]
-    assert [f.data for f in sent if f.can_id == ID_CORRECTION] == on_bus
+    in_trace = [f.data for f in sent if f.can_id == ID_CORRECTION]
+    lost = softnet_dropped() - run.softnet_dropped0
+    why = (len(in_trace), len(on_bus), lost, bench.tail.drops[-1:])
+    if lost == 0:
+        assert in_trace == on_bus, why
+    else:
+        assert len(in_trace) - len(on_bus) <= lost and is_subsequence(on_bus, in_trace), why
+        bench.note(f"SIGTERM: {len(in_trace) - len(on_bus)} of the daemon's {len(in_trace)} "
+                   f"correction frames not delivered on vcan0; the kernel's input backlog "
+                   f"dropped {lost} packets meanwhile")
     # what it received: every frame of its last seconds on the bus is in the trace
     t_sig = run.stop_signal_at
     window = [f for f in bench.since(t_sig - 3.0) if f.ts < t_sig - 0.5

@@ -39,6 +39,7 @@ from vcan_frames import (
     log_fields,
     parse_log_line,
     read_log_frames,
+    softnet_dropped,
     solver_budget_failures,
 )
 from vcan_procs import (
@@ -280,7 +281,7 @@ class VcanBench:
                 "socketcan", "--channel", self.channel, "--route", self.route, "--time-scale",
                 f"{scale:g}", "--trace", trace]
         run = DaemonRun(kind, scale, start_process(argv, self.dir / f"{name}.out", env=self.env),
-                        trace, time.time())
+                        trace, time.time(), softnet_dropped0=softnet_dropped())
         self.daemon = run
         self.daemons.append(run)
         if wait:

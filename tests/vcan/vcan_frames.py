@@ -129,6 +129,28 @@ def read_log_frames(path: Path) -> list[BusFrame]:
     return LogTail(path).read()
 
 
+def softnet_dropped(path: Path = Path("/proc/net/softnet_stat")) -> int:
+    """Packets the kernel dropped from its per-CPU input backlogs (the second column of
+    softnet_stat, summed over the CPUs; 0 where the file cannot be read).
+
+    On vcan a frame a socket sends reaches the other sockets only through that backlog
+    (the loopback copy is queued with netif_rx, whose result the send ignores): under a
+    flood the backlog can overflow, and a frame the sender's send() accepted then reaches
+    no socket, candump's included, with no drop count on any socket. On a real CAN
+    controller the frame would be on the wire."""
+    try:
+        lines = path.read_text().splitlines()
+    except OSError:
+        return 0
+    return sum(int(line.split()[1], 16) for line in lines if len(line.split()) > 1)
+
+
+def is_subsequence(part: list[Any], whole: list[Any]) -> bool:
+    """Every item of `part` in `whole`, in the same order."""
+    it = iter(whole)
+    return all(any(x == y for y in it) for x in part)
+
+
 def solver_budget_failures(log: str) -> int:
     """NMPC solves over budget as far as the daemon's (rate-limited) log tells."""
     counts = re.findall(r" solver failure status=budget count=(\d+)", log)
@@ -181,6 +203,7 @@ class DaemonRun:
     stopped: dict[str, float] | None = None
     returncode: int | None = None
     stop_signal_at: float = 0.0
+    softnet_dropped0: int = 0  # `softnet_dropped()` at launch
 
     @property
     def name(self) -> str:
