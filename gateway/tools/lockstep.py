@@ -1,4 +1,8 @@
-"""Lockstep: the plant and the gateway in one process on the python-can virtual bus.
+"""Lockstep: the plant and the gateway in one process on an in-process virtual bus.
+
+The bus (`LockstepBus`) is a python-can bus with the semantics of python-can's `virtual`
+interface (tested against it) but without its per-receiver deep copies and queue locks,
+which took about a fifth of a lockstep run.
 
 Deterministic and faster than real time: simulated time advances in steps of the
 gateway's period; each step the plant integrates and sends its sensor frames (stamped
