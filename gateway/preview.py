@@ -50,7 +50,9 @@ class PreviewSampler:
     def sample(self, station: float, speed: float) -> np.ndarray:
         """Preview for the vehicle at `station` moving at `speed` (a fresh array)."""
         x = (station + max(speed, 0.0) * self.node_times)[:, None] + self.offsets[None, :]
-        f = np.clip((x - self.s0) / self.ds, 0.0, self._table.shape[0] - 1.0)
+        f = (x - self.s0) / self.ds
+        np.maximum(f, 0.0, out=f)  # np.clip's bounds, without its dispatch cost
+        np.minimum(f, self._table.shape[0] - 1.0, out=f)
         i = np.minimum(f.astype(np.intp), self._table.shape[0] - 2)
         frac = f - i
         lo = self._table[i, self._cols]

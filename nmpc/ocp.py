@@ -459,7 +459,13 @@ def correction_bounds(torque_request: float, settings: NmpcSettings, params: Mod
     return lo, hi
 
 
+def shift_index(starts: FloatArray, dt: float) -> NDArray[np.intp]:
+    """For each step of a piecewise-constant sequence, the old step that holds at its
+    start + dt (the last one beyond the horizon): the warm start's shift."""
+    idx = np.searchsorted(starts, starts + dt + 1e-9, side="right") - 1
+    return np.minimum(idx, len(starts) - 1)
+
+
 def shift_sequence(seq: FloatArray, starts: FloatArray, dt: float) -> FloatArray:
     """Warm start: the old piecewise-constant sequence read at each step start + dt."""
-    idx = np.searchsorted(starts, starts + dt + 1e-9, side="right") - 1
-    return np.asarray(seq[np.minimum(idx, len(seq) - 1)], dtype=np.float64)
+    return np.asarray(seq[shift_index(starts, dt)], dtype=np.float64)

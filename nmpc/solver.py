@@ -30,9 +30,8 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, NamedTuple, cast
 
 import casadi as ca
 import numpy as np
@@ -47,7 +46,7 @@ from nmpc.ocp import (
     build_ocp,
     correction_bounds,
     make_grid,
-    shift_sequence,
+    shift_index,
     weight_vector,
 )
 from nmpc.sensitivity import gauss_newton_function, residual_function
@@ -63,8 +62,7 @@ _H_REG = 1e-12  # added to the Gauss-Newton Hessian diagonal (typical entries 1e
 LOG_INTERVAL_S = 5.0
 
 
-@dataclass(frozen=True)
-class SolveResult:
+class SolveResult(NamedTuple):
     """Outcome of one controller call; `correction` is the one to apply now [N m]."""
 
     correction: float
@@ -74,6 +72,12 @@ class SolveResult:
     iterations: int
     solve_time_ms: float
     cost: float
+
+
+def _clip(u: FloatArray, lo: float, hi: float) -> FloatArray:
+    """`np.clip(u, lo, hi)` in place (lo <= hi), without its dispatch overhead."""
+    np.maximum(u, lo, out=u)
+    return np.minimum(u, hi, out=u)
 
 
 class _Failure(Exception):
@@ -172,6 +176,11 @@ class RtiController:
         self._lag = float(getattr(self.params, "motor_lag", 1.0))
         self._times = o.grid.node_times_for(self._delay)
         self._starts = np.array(o.grid.control_starts)
+        self._shift = shift_index(self._starts, s.loop_dt)
+        lay = o.layout
+        self._slots = (lay.x0, lay.preview, lay.pending, lay.torque_request,
+                       lay.prev_correction, lay.weights, lay.speed_offset, lay.delay_h,
+                       lay.motor_lag)
         self._weights = weight_vector(s)
         self._budget_ms = s.budget_ms
         self._u = np.zeros(n)
@@ -257,24 +266,24 @@ class RtiController:
     def _pack(self, out: FloatArray, x0: ArrayLike, preview: ArrayLike, pending: ArrayLike,
               torque_request: float, prev_correction: float,
               speed_offset: float = 0.0) -> None:
-        lay = self.ocp.layout
+        ix0, iroad, ipend, ireq, iprev, iw, ioff, idelay, ilag = self._slots
         x = np.asarray(x0, dtype=np.float64)
         road = np.asarray(preview, dtype=np.float64)
         pend = np.asarray(pending, dtype=np.float64)
-        if x.shape != (lay.n_states,) or road.shape != self.preview_shape or (
+        if x.shape != (ix0.stop,) or road.shape != self.preview_shape or (
                 pend.shape != (self.n_pending,)):
             raise _Failure("bad_shape", f"x0 {x.shape}, preview {road.shape}, "
                                         f"pending {pend.shape}")
-        out[lay.x0] = x
-        out[lay.preview] = road.ravel()
-        out[lay.pending] = pend
-        out[lay.torque_request] = torque_request
-        out[lay.prev_correction] = prev_correction
-        out[lay.weights] = self._weights
-        out[lay.speed_offset] = speed_offset
-        out[lay.delay_h] = self._delay_h
-        out[lay.motor_lag] = self._lag
-        if not np.isfinite(out).all():
+        out[ix0] = x
+        out[iroad] = road.ravel()
+        out[ipend] = pend
+        out[ireq] = torque_request
+        out[iprev] = prev_correction
+        out[iw] = self._weights
+        out[ioff] = speed_offset
+        out[idelay] = self._delay_h
+        out[ilag] = self._lag
+        if not math.isfinite(out.sum()):
             raise _Failure("nan_input")
 
     def cost(self, sequence: ArrayLike, x0: ArrayLike, preview: ArrayLike, pending: ArrayLike,
@@ -331,19 +340,19 @@ class RtiController:
             self._pack(gn.args[1], x0, preview, pending, torque_request, prev_correction,
                        speed_offset)
             lo, hi = self.bounds(float(torque_request))
-            u = np.clip(shift_sequence(self._u, self._starts, self.settings.loop_dt), lo, hi)
+            u = _clip(self._u[self._shift], lo, hi)
             for _ in range(self.settings.iterations):
                 gn.args[0][:] = u
                 gn.eval()
                 gn.res[1][:: len(u) + 1] += _H_REG  # keeps the QP strictly convex
-                if not (np.isfinite(gn.res[1]).all() and np.isfinite(gn.res[2]).all()):
+                if not (math.isfinite(gn.res[1].sum()) and math.isfinite(gn.res[2].sum())):
                     raise _Failure("nan_output", "non-finite Gauss-Newton matrices")
                 du, success = self._qp_step(gn.res[1], gn.res[2], lo - u, hi - u)
                 if not success:
                     raise _Failure("qp_failure")
-                if not np.isfinite(du).all():
+                if not math.isfinite(du.sum()):
                     raise _Failure("nan_output", "non-finite QP step")
-                u = np.clip(u + du, lo, hi)
+                u = _clip(u + du, lo, hi)
                 done += 1
             self._res.args[0][:] = u
             self._res.args[1][:] = gn.args[1]
