@@ -13,7 +13,9 @@ cycle (its torque frame sent). On the same bus, in the same run, the bare echo (
 answering each wheel-speed frame with one frame) measures the floor Python and the bus
 set from the same stamp (`ratio_p99`: gateway p99 over echo p99). A cycle with no
 wheel-speed frame sent in the period before it (the plant resets between laps) had no new
-input to answer: it is counted in `stale_cycles`, not in `latency`. `--hog N` runs N
+input to answer: it is counted in `stale_cycles`, not in `latency`. `cycle` is the part
+the gateway's own cycle takes (from its wake to its frames sent): what is left of
+`latency` is the wait for the receive thread and the wake. `--hog N` runs N
 CPU-bound processes throughout and measures the daemon with its real-time settings on
 (`latency`) and off (`latency_no_rt`).
 """
@@ -185,6 +187,7 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str
     core = build_core(cfg, codec, store, sc.route)
     reads = {s.frame_id for s in codec.table.received_by("GW")}
     lateness: list[float] = []
+    cycle_ms: list[float] = []
     last: list[CycleTiming] = []
     granted: dict[str, Any] = {}
     cycles: list[tuple[float, float]] = []  # (deadline on the wall clock, latency ms)
@@ -201,6 +204,7 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str
                 cycles.append((time.time() - (t.done - t.deadline),
                                1e3 * (t.done - max(rx))))
                 lateness.append(1e3 * max(t.woke - t.deadline, 0.0))
+                cycle_ms.append(1e3 * (t.done - t.woke))
                 if not granted:
                     granted.update(_granted(gw_bus, echo.tid))
             last[:] = [t]
@@ -215,7 +219,7 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str
     latency = _answered(cycles, echo.sent, core.period)
     return {"latency": _stats(latency), "echo": _stats(echo.ms[len(echo.ms) // 10:]),
             "stale_cycles": len(cycles) - len(latency), "plant": plant.kind,
-            "lateness": _stats(lateness), "realtime": granted,
+            "cycle": _stats(cycle_ms), "lateness": _stats(lateness), "realtime": granted,
             "cycles": stats.cycles, "overruns": stats.overruns, "skipped": stats.skipped,
             "solver_failures": core.counters.solver_failures,
             "active_cycles": core.counters.active_cycles}
@@ -293,6 +297,7 @@ def bench_latency(cfg: GatewayConfig, duration: float = 10.0, scenario: str = "z
                 out = _latency_run(replace(cfg, realtime=on), duration, scenario)
                 off = _latency_run(replace(cfg, realtime=RealtimeConfig()), duration, scenario)
             out.update({"latency_no_rt": off["latency"], "echo_no_rt": off["echo"],
+                        "cycle_no_rt": off["cycle"],
                         "lateness_no_rt": off["lateness"], "realtime_no_rt": off["realtime"],
                         "stale_cycles_no_rt": off["stale_cycles"],
                         "hog": hog})

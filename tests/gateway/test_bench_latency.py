@@ -34,6 +34,7 @@ def test_latency_beside_the_echo() -> None:
     out = bench_latency(_passive(), duration=1.8)
     _check_stats(out["latency"])
     _check_stats(out["echo"])
+    _check_stats(out["cycle"])  # the cycle's own part of the latency
     assert out["ratio_p99"] == pytest.approx(out["latency"]["p99_ms"] / out["echo"]["p99_ms"])
     assert out["cycles"] > 100 and "latency_no_rt" not in out
     assert 0 <= out["stale_cycles"] < out["cycles"] / 10  # the plant sent all along
