@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -159,10 +160,11 @@ def cache_dir() -> Path:
 
 
 def cache_key(cfg: GatewayConfig, scenario: Scenario, params: PlantParams, seed: int,
-              nmpc_corrections: Sequence[float] | None) -> str:
+              nmpc_corrections: Sequence[float] | None, lead_in: bool = False) -> str:
     """Hash of everything a bound depends on: scenario, plant, configuration, code."""
     h = hashlib.sha256()
-    for part in (repr(scenario.spec), repr(params), repr(cfg), str(seed)):
+    for part in (repr(scenario.spec), repr(params), repr(cfg), str(seed),
+                 "lead-in" if lead_in else ""):
         h.update(part.encode())
     road = scenario.road
     for arr in (road.station, road.left, road.right):
@@ -184,15 +186,30 @@ def entry_speed_kmh(res: TraceResult) -> float:
     return float(res.speed[s.start]) * 3.6
 
 
+def lead_in_rms(res: TraceResult, t_from: float) -> float:
+    """rms of the body acceleration error from scaled time `t_from` (a bound's first knot)
+    to the KPI window's start: what a run did to the ride before the window [m/s^2]."""
+    s = kpi.window_slice(res.distance, res.window)
+    i = int(np.searchsorted(res.grid.t + res.grid.t0, t_from))
+    err = (res.signals.accel_body - res.accel_ref)[i:s.start]
+    return float(np.sqrt(np.mean(err * err))) if err.size else math.nan
+
+
 def _entry_time(res: TraceResult) -> float:
     return float(res.grid.t[kpi.window_slice(res.distance, res.window).start] + res.grid.t0)
 
 
-def measured_objective(res: TraceResult, u: FloatArray, v_ref_kmh: float) -> float:
+def measured_objective(res: TraceResult, u: FloatArray, v_ref_kmh: float,
+                       lead_from: float | None = None) -> float:
     """The bound's objective on a replayed run: sum of squared errors in the window (from
-    the measured rms_acc_error, eq 45), the regulariser, the entry-speed penalty."""
+    the measured rms_acc_error, eq 45), and with `lead_from` those from that time to the
+    window too, the regulariser, the entry-speed penalty."""
     s = kpi.window_slice(res.distance, res.window)
     j = res.kpis["rms_acc_error"] ** 2 * (s.stop - s.start)
+    if lead_from is not None:
+        n = s.start - int(np.searchsorted(res.grid.t + res.grid.t0, lead_from))
+        if n > 0:
+            j += lead_in_rms(res, lead_from) ** 2 * n
     over = abs(entry_speed_kmh(res) - v_ref_kmh) / 3.6 - ENTRY_TOL_KMH / 3.6
     pen = opt.SPEED_WEIGHT * over * over if over > 0.0 else 0.0
     return float(j + opt.regulariser(u)[0] + pen)
@@ -208,11 +225,14 @@ class _Setup:
 
 
 def build_problem(cfg: GatewayConfig, scenario: Scenario, params: PlantParams, passive: Any,
-                  lead_s: float = LEAD_S) -> _Setup:
+                  lead_s: float = LEAD_S, lead_in: bool = False) -> _Setup:
     """The rollout's data from the passive run (a DemoRun): start state, window, limits.
 
     The first knot is the first active cycle after the driver's last phase change (so the
     request no longer depends on the motion), at most `lead_s` before the KPI window.
+    With `lead_in` the acceleration error counts from the first step the correction
+    reaches, not only in the KPI window: a bound that may not buy its reduction with a
+    worse ride before the window.
     """
     from sim.scenario import driver_start, driver_step
 
@@ -246,7 +266,7 @@ def build_problem(cfg: GatewayConfig, scenario: Scenario, params: PlantParams, p
     vp = res.signals.vp
     drive_ref = req_grid * vp.gear * vp.eff / vp.r_rear / vp.m_equiv
     g = steps + s0 + 1
-    weight = ((g >= g0) & (g < g1)).astype(float)
+    weight = ((g >= (s0 if lead_in else g0)) & (g < g1)).astype(float)
     entry = (np.abs(g - g0) <= ENTRY_HALF).astype(float)
     entry /= entry.sum()
     consts_lx = params.geometry
@@ -283,11 +303,11 @@ def _full(k0: int, u: FloatArray, n_all: int) -> FloatArray:
     return full
 
 
-def _outcome(res: TraceResult, full: FloatArray, v_ref: float, source: str,
+def _outcome(res: TraceResult, full: FloatArray, objective: float, source: str,
              starts: list[opt.StartResult], seconds: float) -> BoundOutcome:
     return BoundOutcome(
         kpis=dict(res.kpis), entry_speed_kmh=entry_speed_kmh(res),
-        objective=measured_objective(res, full, v_ref), source=source,
+        objective=objective, source=source,
         starts=[{"name": s.name, "objective": s.objective, "iterations": s.iterations,
                  "evaluations": s.evaluations, "seconds": round(s.seconds, 2),
                  "stages": s.history, "pruned": s.pruned} for s in starts],
@@ -298,7 +318,7 @@ def _outcome(res: TraceResult, full: FloatArray, v_ref: float, source: str,
 def compute_bounds(cfg: GatewayConfig, scenario: Scenario, plant_params: PlantParams, seed: int = 0,
                    nmpc_corrections: Sequence[float] | None = None, cache: bool = True,
                    progress: Progress | None = None, out: Path | None = None,
-                   passive: Any = None, nmpc: Any = None) -> Bounds:
+                   passive: Any = None, nmpc: Any = None, lead_in: bool = False) -> Bounds:
     """Both bounds of `scenario` (`bound`, `bound_gateway`), replayed and measured.
 
     `nmpc_corrections`: the NMPC's applied correction of every gateway cycle (index k at
@@ -306,12 +326,13 @@ def compute_bounds(cfg: GatewayConfig, scenario: Scenario, plant_params: PlantPa
     the demo's runs (DemoRun) when already made. `out`: write the bounds' traces there
     (`bound.log`, `bound_gateway.log`; the runs are in `Bounds.runs`). `cache`: use a
     result cached in the user cache folder (`cache_dir`); False recomputes. A computed
-    result is cached either way. A study calls this once per cell.
+    result is cached either way. A study calls this once per cell. `lead_in`: count the
+    acceleration error before the KPI window too (`build_problem`).
     """
     say = progress or (lambda _text: None)
     if nmpc is not None and nmpc_corrections is None:
         nmpc_corrections = [r.correction for r in nmpc.run.records]
-    key = cache_key(cfg, scenario, plant_params, seed, nmpc_corrections)
+    key = cache_key(cfg, scenario, plant_params, seed, nmpc_corrections, lead_in)
     path = cache_dir() / f"{scenario.name}_{key}.json"
     if cache and path.exists():
         bounds = _load(path, key)
@@ -325,7 +346,7 @@ def compute_bounds(cfg: GatewayConfig, scenario: Scenario, plant_params: PlantPa
                                                  b.schedule, out)[0]
             return bounds
     bounds = _compute(cfg, scenario, plant_params, seed, nmpc_corrections, say, out,
-                      passive, nmpc, key)
+                      passive, nmpc, key, lead_in)
     data = bounds.to_json()
     data["u"] = {"bound": bounds.bound.u, "bound_gateway": bounds.bound_gateway.u}
     try:
@@ -366,7 +387,7 @@ def _plain_run(label: str, cfg: GatewayConfig, scenario: Scenario, params: Plant
 
 def _compute(cfg: GatewayConfig, scenario: Scenario, params: PlantParams, seed: int,
              nmpc_corr: Sequence[float] | None, say: Progress, out: Path | None,
-             passive: Any, nmpc: Any, key: str) -> Bounds:
+             passive: Any, nmpc: Any, key: str, lead_in: bool = False) -> Bounds:
     from sim.road import EffectiveRoad
 
     if passive is None:
@@ -387,9 +408,14 @@ def _compute(cfg: GatewayConfig, scenario: Scenario, params: PlantParams, seed: 
     else:
         nmpc_lock, nmpc_res = nmpc, nmpc.result
     v_ref = entry_speed_kmh(passive.result)
-    nmpc_obj = measured_objective(nmpc_res, nmpc_full, v_ref)
-    setup = build_problem(cfg, scenario, params, passive)
+    setup = build_problem(cfg, scenario, params, passive, lead_in=lead_in)
     prob, k0, lo, hi = setup.prob, setup.k0, setup.lo, setup.hi
+    lead_from = k0 * dt if lead_in else None
+
+    def measured(res: TraceResult, u: FloatArray) -> float:
+        return measured_objective(res, u, v_ref, lead_from)
+
+    nmpc_obj = measured(nmpc_res, nmpc_full)
     say(f"bound: {prob.n} knots from t = {k0 * dt:.2f} s; compiling the shooting "
         f"gradient ({len(opt.SMOOTHING)} backlash smoothings)")
     t0 = time.perf_counter()
@@ -441,10 +467,10 @@ def _compute(cfg: GatewayConfig, scenario: Scenario, params: PlantParams, seed: 
     run_g, res_g = _replay("bound_gateway", cfg, scenario, params, seed,
                            Schedule(0.0, dt, full_g), out)
     sec_g = time.perf_counter() - t2
-    obj_g = measured_objective(res_g, full_g, v_ref)
+    obj_g = measured(res_g, full_g)
     nmpc_c = (nmpc_obj, "nmpc", nmpc_res, nmpc_full, nmpc_lock)
     win_g = min([(obj_g, "optimised", res_g, full_g, run_g), nmpc_c], key=lambda c: c[0])
-    win_p = min([(measured_objective(res_p, full_p, v_ref), "optimised", res_p, full_p, run_p),
+    win_p = min([(measured(res_p, full_p), "optimised", res_p, full_p, run_p),
                  (obj_g, "bound_gateway", res_g, full_g, run_g), nmpc_c], key=lambda c: c[0])
     runs = {}
     for label, win, rcfg in (("bound", win_p, pcfg), ("bound_gateway", win_g, cfg)):
@@ -452,12 +478,12 @@ def _compute(cfg: GatewayConfig, scenario: Scenario, params: PlantParams, seed: 
         if out is not None and getattr(run, "label", None) != label:
             run = _replay(label, rcfg, scenario, params, seed, Schedule(0.0, dt, win[3]), out)[0]
         runs[label] = run
-    b = _outcome(win_p[2], win_p[3], v_ref, win_p[1], starts_p, sec_p)
-    bg = _outcome(win_g[2], win_g[3], v_ref, win_g[1], starts_g, sec_g)
+    b = _outcome(win_p[2], win_p[3], win_p[0], win_p[1], starts_p, sec_p)
+    bg = _outcome(win_g[2], win_g[3], win_g[0], win_g[1], starts_g, sec_g)
     bg.passes_safety = _passes(win_g[4], win_g[3])
     entry = {"passive": v_ref, "nmpc": entry_speed_kmh(nmpc_res),
              "bound": b.entry_speed_kmh, "bound_gateway": bg.entry_speed_kmh}
-    say(f"bound: objective passive {measured_objective(passive.result, zero, v_ref):.3f}, "
+    say(f"bound: objective passive {measured(passive.result, zero):.3f}, "
         f"NMPC {nmpc_obj:.3f}, bound {b.objective:.3f} ({b.source}), "
         f"bound_gateway {bg.objective:.3f} ({bg.source})")
     return Bounds(b, bg, nmpc_obj, entry, prob.n, k0 * dt, round(compile_s, 2), key,

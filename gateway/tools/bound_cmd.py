@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from gateway.tools import kpi
-from gateway.tools.bound import BoundError, compute_bounds
+from gateway.tools.bound import BoundError, compute_bounds, lead_in_rms
 
 
 def add_subparser(sub: Any) -> None:
@@ -33,6 +33,11 @@ def add_subparser(sub: Any) -> None:
     add_run_arguments(p, "out/bound")
     p.add_argument("--no-cache", action="store_true",
                    help="recompute the bounds even if cached")
+    p.add_argument("--count-lead-in", action="store_true",
+                   help="count the acceleration error from the first corrected cycle, not "
+                        "only in the KPI window: bounds that may not buy their reduction "
+                        "with a worse ride before the window (the lead-in's rms is printed "
+                        "either way)")
     p.set_defaults(func=_run_cmd)
 
 
@@ -58,16 +63,20 @@ def _run_cmd(args: Any) -> int:
     nmpc = run_and_analyze("nmpc", cfg, scenario, params, args.seed, out)
     try:
         bounds = compute_bounds(cfg, scenario, params, args.seed, cache=not args.no_cache,
-                                progress=say, out=out, passive=passive, nmpc=nmpc)
+                                progress=say, out=out, passive=passive, nmpc=nmpc,
+                                lead_in=args.count_lead_in)
     except BoundError as exc:
         print(f"bound: {scenario.name}: {exc}", file=sys.stderr)
         return 2
     k = {"passive": passive.result.kpis, "nmpc": nmpc.result.kpis,
          "bound": bounds.bound.kpis, "bound_gateway": bounds.bound_gateway.kpis}
     red = {c: kpi.reduction_pct(k["passive"], k[c]) for c in ("nmpc", "bound", "bound_gateway")}
+    runs = {"passive": passive, "nmpc": nmpc, **bounds.runs}
+    lead = {c: lead_in_rms(r.result, bounds.first_knot_s) for c, r in runs.items()}
     if args.json:
         rep = bounds.to_json()
         rep.update({"scenario": scenario.name, "kpis": k, "reduction_pct": red,
+                    "count_lead_in": args.count_lead_in, "lead_in_rms_acc_error": lead,
                     "traces": [str(r.trace_path) for r in (passive, nmpc)]
                     + [str(out / f"{c}.log") for c in ("bound", "bound_gateway")]})
         print(json.dumps(_clean(rep)))
@@ -81,6 +90,9 @@ def _run_cmd(args: Any) -> int:
               + "".join(f"{red[c][key]:>15.1f}%" for c in cols[1:]))
     print("entry speed [km/h]: " + ", ".join(
         f"{c} {v:.2f}" for c, v in bounds.entry_speed_kmh.items()))
+    print(f"rms_acc_error before the window, from {bounds.first_knot_s:.2f} s"
+          + (" (counted in the bounds)" if args.count_lead_in else "") + ": "
+          + ", ".join(f"{c} {v:.4f}" for c, v in lead.items()))
     for label, b in (("bound", bounds.bound), ("bound_gateway", bounds.bound_gateway)):
         starts = ", ".join(f"{s['name']} {s['objective']:.3f}"
                            + (" pruned after the first stage" if s["pruned"] else "")

@@ -134,6 +134,25 @@ def test_model_matches_the_plant(bounds: Any) -> None:
 
 
 @pytest.mark.slow
+def test_lead_in_counts_the_ride_before_the_window(bounds: Any) -> None:
+    cfg, sc, params, passive = bounds["cfg"], bounds["sc"], bounds["params"], bounds["passive"]
+    setup = bound.build_problem(cfg, sc, params, passive)
+    win = setup.prob.weight
+    lead = bound.build_problem(cfg, sc, params, passive, lead_in=True).prob.weight
+    first = int(np.argmax(win))
+    assert first > 0 and not win[:first].any() and lead[:first].all()
+    np.testing.assert_array_equal(lead[first:], win[first:])  # the window counts alike
+    assert bound.cache_key(cfg, sc, params, 0, None, lead_in=True) != bound.cache_key(
+        cfg, sc, params, 0, None)
+    # before the window the passive car rides on a flat road: a small error; a run whose
+    # corrections start before the window (the physical bound's) has its own figure
+    t_first = setup.k0 * 0.01
+    calm = bound.lead_in_rms(passive.result, t_first)
+    assert 0.0 < calm < 0.1
+    assert math.isfinite(bound.lead_in_rms(bounds["res"].runs["bound"].result, t_first))
+
+
+@pytest.mark.slow
 def test_cache_hit_and_no_cache(bounds: Any, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(bound, "cache_dir", lambda: bounds["cache"])
     monkeypatch.setattr(opt, "SMOOTHING", (2000.0,))
