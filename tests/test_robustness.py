@@ -7,6 +7,8 @@ import csv
 import json
 import math
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
 import pytest
 
@@ -142,3 +144,36 @@ def test_small_matrix_in_lockstep_harms_no_cell(tmp_path: Path) -> None:
         assert not r.harmed, (r.cell, r.reduction)
         assert r.reduction["rms_acc_error"] > 0.0
         assert abs(r.passive.speed_event_kmh - r.nmpc.speed_event_kmh) < 0.2
+
+
+class _Stop(Exception):
+    """Raised by the stand-in of run_matrix with the setup the command built."""
+
+
+def test_count_lead_in_reaches_the_cells_bound(tmp_path: Path,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    import gateway.tools.bound as bound_mod
+    from gateway.tools import robustness, robustness_report
+
+    def stop(setup: RobustSetup, **_: object) -> None:
+        raise _Stop(setup)
+
+    monkeypatch.setattr(robustness_report, "run_matrix", stop)
+    path = tmp_path / "m.yaml"
+    path.write_text(SMALL)
+    with pytest.raises(_Stop) as got:
+        main(["study", "robustness", "--matrix", str(path), "--out", str(tmp_path),
+              "--bound", "--count-lead-in"])
+    setup = got.value.args[0]
+    assert setup.with_bound and setup.bound_lead_in
+    asked: list[bool] = []
+
+    def fake(*_: object, lead_in: bool = False, **__: object) -> Any:
+        asked.append(lead_in)
+        return SimpleNamespace(bound=SimpleNamespace(kpis={"rms_acc_error": 0.5}))
+
+    monkeypatch.setattr(bound_mod, "compute_bounds", fake)
+    cell = setup.matrix.cells[0]
+    plant, scen = robustness.cell_inputs(setup, cell)
+    assert robustness._bound(setup, scen, plant) == {"rms_acc_error": 0.5}
+    assert asked == [True]

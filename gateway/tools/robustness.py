@@ -260,6 +260,7 @@ class RobustSetup:
     matrix: Matrix
     seed: int = 0
     with_bound: bool = False
+    bound_lead_in: bool = False  # the bound counts the ride before the window too
     passive_cache: Mapping[tuple[str, str], RunOutcome] = field(default_factory=dict)
 
 
@@ -302,7 +303,8 @@ def _bound(setup: RobustSetup, scen: Scenario, plant: PlantParams) -> dict[str, 
     from gateway.tools.bound import BoundError, compute_bounds
 
     try:
-        return dict(compute_bounds(setup.cfg, scen, plant, setup.seed).bound.kpis)
+        return dict(compute_bounds(setup.cfg, scen, plant, setup.seed,
+                                   lead_in=setup.bound_lead_in).bound.kpis)
     except BoundError:
         return None
 

@@ -165,6 +165,10 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--bound", action="store_true",
                    help="add each cell's physical bound (an optimisation per cell, cached: "
                         "minutes per cell the first time)")
+    p.add_argument("--count-lead-in", action="store_true",
+                   help="with --bound: the bound counts the acceleration error from its "
+                        "first corrected cycle, not only in the KPI window (no reduction "
+                        "bought with a worse ride before the window)")
     p.add_argument("--seed", type=int, default=0, help="sensor noise seed (default: 0)")
     study.add_study_arguments(p, "out/robustness")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -193,7 +197,8 @@ def run_cli(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError("--out", "", f"a folder that can be created ({exc})") from None
-    setup = RobustSetup(cfg, load_params(args.plant_params), matrix, args.seed, args.bound)
+    setup = RobustSetup(cfg, load_params(args.plant_params), matrix, args.seed, args.bound,
+                        bound_lead_in=args.count_lead_in)
 
     def tick(done: int, total: int, elapsed: float) -> None:
         print(study.progress_line("robustness", done, total, elapsed), file=sys.stderr,
