@@ -21,6 +21,10 @@ from dataclasses import dataclass
 from gateway.common.route import RouteMap
 from gateway.config import RouteConfig
 
+# A fix is searched for this far along the route around the dead-reckoned station (it is
+# rejected beyond route.max_innovation_m anyway), then on the whole route (RouteMap.project)
+NEAR_WINDOW_M = 5.0
+
 
 @dataclass(frozen=True)
 class GpsFix:
@@ -88,7 +92,7 @@ class Localiser:
             self._reject(f"fix quality {fix.solution_type}/{fix.satellites} sats")
             return
         east, north = route.from_latlon_min(fix.lat_min, fix.lon_min)
-        s_fix, lateral = route.project(float(east), float(north), self.station)
+        s_fix, lateral = route.project(float(east), float(north), self.station, NEAR_WINDOW_M)
         if abs(lateral) > cfg.max_lateral_m and self.station is not None:
             # lost (the vehicle moved far from the dead-reckoned station, e.g. a lap
             # restart): search the whole route, re-acquire below through the innovation

@@ -184,7 +184,8 @@ class RouteMap:
 
         With `near_station`, only segments within `window_m` of it are searched (the
         localiser's cheap path; a `near_station` off either end of the route searches the
-        end segments); otherwise the whole polyline is.
+        end segments), and the whole polyline when the nearest point found lies on the
+        window's edge (the point is beyond it); otherwise the whole polyline is.
         """
         lo, hi = 0, self.station.size - 1
         if near_station is not None:
@@ -200,6 +201,9 @@ class RouteMap:
         pe, pn = e0 + t * de, n0 + t * dn
         d2 = (east - pe) ** 2 + (north - pn) ** 2
         k = int(np.argmin(d2))
+        if near_station is not None and ((k == 0 < lo and t[0] <= 0.0) or (
+                k == t.size - 1 and hi < self.station.size - 1 and t[k] >= 1.0)):
+            return self.project(east, north)
         i = lo + k
         station = float(self.station[i] + t[k] * (self.station[i + 1] - self.station[i]))
         cross = de[k] * (north - n0[k]) - dn[k] * (east - e0[k])

@@ -91,7 +91,16 @@ def test_dead_reckoning_past_the_route_end_is_outside_map_not_an_error() -> None
 
 def test_project_near_a_station_beyond_either_end_searches_the_end_segment() -> None:
     r = route()  # 0.5 m spacing
-    east, north = r.position(199.2)
-    assert r.project(float(east), float(north), near_station=400.0) == pytest.approx((199.5, 0.3))
     east, north = r.position(0.2)
     assert r.project(float(east), float(north), near_station=-300.0) == pytest.approx((0.2, 0.0))
+    # the end segment's nearest point is its edge: the point lies beyond the window
+    east, north = r.position(199.2)
+    assert r.project(float(east), float(north), near_station=400.0) == pytest.approx((199.2, 0.0))
+
+
+def test_project_beyond_the_window_searches_the_whole_route() -> None:
+    r = route()
+    east, north = r.position(120.0)
+    for near in (100.0, 140.0, 119.0, 121.0):  # 20 m away either side, and within a window
+        assert r.project(float(east), float(north), near_station=near,
+                         window_m=5.0) == pytest.approx((120.0, 0.0), abs=1e-9)
