@@ -186,12 +186,17 @@ def entry_speed_kmh(res: TraceResult) -> float:
     return float(res.speed[s.start]) * 3.6
 
 
+def _lead_in_error(res: TraceResult, t_from: float) -> FloatArray:
+    """The body acceleration error from scaled time `t_from` to the KPI window's start."""
+    s = kpi.window_slice(res.distance, res.window)
+    i = int(np.searchsorted(res.grid.t + res.grid.t0, t_from))
+    return np.asarray((res.signals.accel_body - res.accel_ref)[i:s.start], dtype=float)
+
+
 def lead_in_rms(res: TraceResult, t_from: float) -> float:
     """rms of the body acceleration error from scaled time `t_from` (a bound's first knot)
     to the KPI window's start: what a run did to the ride before the window [m/s^2]."""
-    s = kpi.window_slice(res.distance, res.window)
-    i = int(np.searchsorted(res.grid.t + res.grid.t0, t_from))
-    err = (res.signals.accel_body - res.accel_ref)[i:s.start]
+    err = _lead_in_error(res, t_from)
     return float(np.sqrt(np.mean(err * err))) if err.size else math.nan
 
 
@@ -207,9 +212,8 @@ def measured_objective(res: TraceResult, u: FloatArray, v_ref_kmh: float,
     s = kpi.window_slice(res.distance, res.window)
     j = res.kpis["rms_acc_error"] ** 2 * (s.stop - s.start)
     if lead_from is not None:
-        n = s.start - int(np.searchsorted(res.grid.t + res.grid.t0, lead_from))
-        if n > 0:
-            j += lead_in_rms(res, lead_from) ** 2 * n
+        err = _lead_in_error(res, lead_from)
+        j += float(err @ err)
     over = abs(entry_speed_kmh(res) - v_ref_kmh) / 3.6 - ENTRY_TOL_KMH / 3.6
     pen = opt.SPEED_WEIGHT * over * over if over > 0.0 else 0.0
     return float(j + opt.regulariser(u)[0] + pen)
