@@ -21,6 +21,18 @@ def test_default_is_valid() -> None:
                                                                                  ())
 
 
+def test_the_lash_robust_preset_is_a_config_with_the_lash_aware_model() -> None:
+    """The preset loads; it changes the prediction model, not the safety layer, and does
+    not bring back the speed term the packaged weights dropped."""
+    preset = Path(__file__).resolve().parents[1] / "nmpc" / "presets" / "lash-robust.yaml"
+    cfg, packaged = load_config(preset), load_config()
+    model = cfg.controller.model
+    assert model.halfshaft_stiffness > 0.0 and model.backlash_half > 0.0
+    assert cfg.controller.nmpc.iterations > 1 and cfg.controller.nmpc.q_speed == 0.0
+    assert packaged.controller.model.halfshaft_stiffness == 0.0
+    assert cfg.safety == packaged.safety and cfg.controller.kind == "nmpc"
+
+
 def test_realtime_section_loads(tmp_path: Path) -> None:
     path = tmp_path / "rt.yaml"
     path.write_text("realtime: {policy: fifo, priority: 45, cpus: [1], lock_memory: true}\n")

@@ -1,7 +1,12 @@
-# The lash-aware NMPC with the twist observer, the best of 20 training-only points of the
-# robustness matrix (robust objective: mean reduction, heavy penalty on a harmed cell):
-# 3 of 46 cells harmed against 13 with the former packaged rigid controller, but 17.2 % /
-# 27.4 % on zebra-bump-late-enable against 27.7 % / 37.0 % (README: "Robustness").
+# The lash-aware NMPC with the twist observer: the prediction model carries the half-shaft
+# twist and the backlash dead band (eqs 19-26), three Gauss-Newton iterations per cycle.
+# Weights as packaged (q_speed 0) but r_du 5e-4 and the compensated delay 0.11 s (the
+# drivetrain's take-up, which the rigid model's 0.13 s stands for, is in this model).
+# On the robustness matrix (`quadgw study robustness --jobs 2 --config this-file --json`):
+# no cell of 46 harmed, min -0.1 %, median 9.1 / 15.9 % (rms_acc_error / vdv), against 4
+# harmed, min -3.4 %, median 8.7 / 12.6 % for the packaged rigid controller; but
+# zebra-bump-late-enable only 14.6 / 20.8 % against 20.9 / 26.1 %, and on other matrices
+# it harms cells the packaged controller does not (README: "Robust comfort control").
 # quadgw run --config this-file.
 controller:
   model:
@@ -9,8 +14,8 @@ controller:
   nmpc:
     delay_s: 0.11
     iterations: 3
-    q_speed: 300.0
-    r_du: 0.001
-    lash_rate_weight: 0.0   # as measured: the lash-aware model predicts the crossing itself
+    q_speed: 0.0
+    r_du: 0.0005
+    lash_rate_weight: 0.0   # the lash-aware model predicts the crossing itself
   twist_gain: 0.5
   twist_gain_rate: 20.0
