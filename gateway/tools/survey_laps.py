@@ -25,6 +25,7 @@ from gateway.tools.road_estimate import CornerRoad, InversionTuning, invert_lap
 from nmpc.model import ModelParams
 
 FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
 CORNER_NAMES = ("FL", "FR", "RL", "RR")
 LAT, LON = "VBOX_RTK_LAT.LatitudeRTK", "VBOX_RTK_LON.LongitudeRTK"
 SOLUTION, SATS = "VBOX_RTK_LAT.SolutionType", "VBOX_1.Satellites"
@@ -50,7 +51,7 @@ class Lap:
     odometry: FloatArray
     road: CornerRoad
     station: FloatArray = field(default_factory=lambda: np.zeros(0))
-    usable: FloatArray = field(default_factory=lambda: np.zeros(0))
+    usable: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     notes: list[str] = field(default_factory=list)
 
 
