@@ -11,6 +11,7 @@ import pytest
 from gateway.cli import main
 from gateway.common.schema import ConfigError
 from gateway.config import DEFAULT_CONFIG, load_config
+from gateway.tools.study import MODEL_PRESET_DIR
 
 
 def test_default_is_valid() -> None:
@@ -24,8 +25,7 @@ def test_default_is_valid() -> None:
 def test_the_lash_robust_preset_is_a_config_with_the_lash_aware_model() -> None:
     """The preset loads; it changes the prediction model, not the safety layer, and does
     not bring back the speed term the packaged weights dropped."""
-    preset = Path(__file__).resolve().parents[1] / "nmpc" / "presets" / "lash-robust.yaml"
-    cfg, packaged = load_config(preset), load_config()
+    cfg, packaged = load_config(MODEL_PRESET_DIR / "lash-robust.yaml"), load_config()
     model = cfg.controller.model
     assert model.halfshaft_stiffness > 0.0 and model.backlash_half > 0.0
     assert cfg.controller.nmpc.iterations > 1 and cfg.controller.nmpc.q_speed == 0.0
