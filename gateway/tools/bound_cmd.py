@@ -38,6 +38,11 @@ def add_subparser(sub: Any) -> None:
                         "only in the KPI window: bounds that may not buy their reduction "
                         "with a worse ride before the window (the lead-in's rms is printed "
                         "either way)")
+    p.add_argument("--timing-spread", type=int, metavar="MS", default=0,
+                   help="also the timing bound: one sequence optimised for pure delays "
+                        "from MS below to MS above the plant's (whole 10 ms cycles), and "
+                        "the NMPC, the bound and it replayed on each of those delays "
+                        "(with the lead-in counted; about 2 minutes more per scenario)")
     p.set_defaults(func=_run_cmd)
 
 
@@ -73,8 +78,16 @@ def _run_cmd(args: Any) -> int:
     red = {c: kpi.reduction_pct(k["passive"], k[c]) for c in ("nmpc", "bound", "bound_gateway")}
     runs = {"passive": passive, "nmpc": nmpc, **bounds.runs}
     lead = {c: lead_in_rms(r.result, bounds.first_knot_s) for c, r in runs.items()}
+    timing = None
+    if args.timing_spread > 0:
+        from gateway.tools.bound_timing import timing_bound
+
+        timing = timing_bound(cfg, scenario, params, args.timing_spread, args.seed,
+                              cache=not args.no_cache, progress=say).to_json()
     if args.json:
         rep = bounds.to_json()
+        if timing is not None:
+            rep["timing"] = timing
         rep.update({"scenario": scenario.name, "kpis": k, "reduction_pct": red,
                     "count_lead_in": args.count_lead_in, "lead_in_rms_acc_error": lead,
                     "traces": [str(r.trace_path) for r in (passive, nmpc)]
@@ -100,7 +113,22 @@ def _run_cmd(args: Any) -> int:
         print(f"{label}: objective {b.objective:.3f} (NMPC {bounds.nmpc_objective:.3f}), "
               f"kept: {b.source}; {len(b.starts)} starts ({starts}), {b.iterations} "
               f"iterations, {b.seconds:.1f} s" + (" (cached)" if bounds.cached else ""))
+    if timing is not None:
+        _print_timing(timing)
     return 0
+
+
+def _print_timing(t: dict[str, Any]) -> None:
+    """The reductions of each candidate on each pure delay, least and mean."""
+    print(f"timing bound (pure delay known to +-{t['spread_ms']} ms; lead-in counted): "
+          "reduction against passive on each delay")
+    head = "".join(f"{d:>8.0f}" for d in t["delays_ms"])
+    print(f"{'delay [ms]':<28}{head}{'least':>8}{'mean':>8}")
+    for c, r in t["reduction_pct"].items():
+        for key, vals in r.items():
+            print(f"{c + ' ' + key + ' %':<28}" + "".join(f"{v:>8.1f}" for v in vals)
+                  + f"{t['min_reduction_pct'][c][key]:>8.1f}"
+                  + f"{t['mean_reduction_pct'][c][key]:>8.1f}")
 
 
 def _clean(obj: Any) -> Any:
