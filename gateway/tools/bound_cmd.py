@@ -3,7 +3,10 @@
 Runs passive and the NMPC in lockstep (their traces written), then `compute_bounds`
 (cached; `--no-cache` recomputes), with progress lines on stderr; prints the KPI table,
 the reductions, the entry speeds and, per bound, its objective, its starts with their
-objectives, its iterations and the time it took (`--json`: one object).
+objectives, its iterations and the time it took (`--json`: one object). With
+`--timing-spread MS` also the timing bound (`gateway.tools.bound_timing`): one sequence for
+pure delays within +-MS of the plant's, and the NMPC, the bound and it on each of those
+delays (`timing` in the JSON; its trace `bound_timing.log`).
 """
 
 from __future__ import annotations
@@ -29,7 +32,9 @@ def add_subparser(sub: Any) -> None:
                     "itself: `bound` within the actuator's limits (correction and motor "
                     "torque limits, delay, lag), `bound_gateway` within the gateway's whole "
                     "safety layer (rate and window limits too); replay both in lockstep, "
-                    "write their traces and print their KPIs beside passive and the NMPC.")
+                    "write their traces and print their KPIs beside passive and the NMPC. "
+                    "--timing-spread adds the timing bound, the best single sequence when "
+                    "the pure delay is known only to within +-MS.")
     add_run_arguments(p, "out/bound")
     p.add_argument("--no-cache", action="store_true",
                    help="recompute the bounds even if cached")
@@ -83,7 +88,7 @@ def _run_cmd(args: Any) -> int:
         from gateway.tools.bound_timing import timing_bound
 
         timing = timing_bound(cfg, scenario, params, args.timing_spread, args.seed,
-                              cache=not args.no_cache, progress=say).to_json()
+                              cache=not args.no_cache, progress=say, out=out).to_json()
     if args.json:
         rep = bounds.to_json()
         if timing is not None:
@@ -91,7 +96,8 @@ def _run_cmd(args: Any) -> int:
         rep.update({"scenario": scenario.name, "kpis": k, "reduction_pct": red,
                     "count_lead_in": args.count_lead_in, "lead_in_rms_acc_error": lead,
                     "traces": [str(r.trace_path) for r in (passive, nmpc)]
-                    + [str(out / f"{c}.log") for c in ("bound", "bound_gateway")]})
+                    + [str(out / f"{c}.log") for c in ("bound", "bound_gateway")]
+                    + ([str(out / "bound_timing.log")] if timing is not None else [])})
         print(json.dumps(_clean(rep)))
         return 0
     cols = ("passive", "nmpc", "bound", "bound_gateway")
