@@ -104,3 +104,38 @@ def test_cli_takes_the_spread(monkeypatch: pytest.MonkeyPatch) -> None:
     args: Any = parser.parse_args(["bound", "--timing-spread", "20"])
     assert args.timing_spread == 20
     assert parser.parse_args(["bound"]).timing_spread == 0
+
+
+@pytest.mark.slow
+def test_timing_bound_on_the_step(tmp_path_factory: pytest.TempPathFactory,
+                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """A short optimisation on the step for delays of 90, 100 and 110 ms: the timing bound
+    is measured on each plant, and on the delays it was not aimed at alone it does better
+    than the plain bound, which is aimed at 100 ms."""
+    from gateway.config import load_config
+    from gateway.tools import bound
+    from gateway.tools.bound_timing import timing_bound
+    from sim.params import load_params
+    from sim.scenario import load_scenario
+
+    cache = tmp_path_factory.mktemp("timing-cache")
+    monkeypatch.setattr(bound, "cache_dir", lambda: cache)
+    monkeypatch.setattr(opt, "SMOOTHING", (2000.0,))
+    monkeypatch.setattr(opt, "ITERATIONS", (40,))
+    out = tmp_path_factory.mktemp("timing-out")
+    tb = timing_bound(load_config(), load_scenario("step"), load_params(), spread_ms=10,
+                      out=out)
+    assert tb.delays_ms == [90.0, 100.0, 110.0] and not tb.cached
+    data = tb.to_json()
+    for c in ("nmpc", "bound", "bound_timing"):
+        assert all(len(v) == 3 for v in data["reduction_pct"][c].values())
+    least = data["min_reduction_pct"]
+    assert least["bound_timing"]["rms_acc_error"] > least["bound"]["rms_acc_error"]
+    assert least["bound_timing"]["rms_acc_error"] > 0.0
+    # the plain bound is the better one on the delay it was made for
+    red = data["reduction_pct"]
+    assert red["bound"]["rms_acc_error"][1] > red["bound_timing"]["rms_acc_error"][1]
+    assert tb.objective <= min(tb.starts.values()) + 1e-9
+    assert (out / "bound_timing.log").exists()
+    again = timing_bound(load_config(), load_scenario("step"), load_params(), spread_ms=10)
+    assert again.cached and again.reduction_pct == tb.reduction_pct
