@@ -47,7 +47,8 @@ def add_subparser(sub: Any) -> None:
                    help="also the timing bound: one sequence optimised for pure delays "
                         "from MS below to MS above the plant's (whole 10 ms cycles), and "
                         "the NMPC, the bound and it replayed on each of those delays "
-                        "(with the lead-in counted; about 2 minutes more per scenario)")
+                        "(with the lead-in counted; 2-5 minutes more per scenario, more on a "
+                        "long KPI window)")
     p.set_defaults(func=_run_cmd)
 
 

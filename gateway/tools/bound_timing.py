@@ -127,7 +127,12 @@ def _timing_bound(cfg: GatewayConfig, scenario: Scenario, params: PlantParams,
     dt = params.integration.step_s
     n_shift = round(spread_ms / 1000.0 / dt)
     shifts = tuple(range(-n_shift, n_shift + 1))
-    plain = bnd.compute_bounds(cfg, scenario, params, seed, lead_in=True, progress=say)
+    pas_cfg = replace(cfg, controller=replace(cfg.controller, kind="passive"))
+    passive = bnd._plain_run("passive", pas_cfg, scenario, params, seed)
+    nmpc = bnd._plain_run("nmpc", cfg, scenario, params, seed)
+    # the same runs as `quadgw bound --count-lead-in`, so the same cached plain bound
+    plain = bnd.compute_bounds(cfg, scenario, params, seed, lead_in=True, progress=say,
+                               passive=passive, nmpc=nmpc)
     code = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:8]
     key = f"{plain.key}-timing-{n_shift}-{code}"
     path = bnd.cache_dir() / f"{scenario.name}_{key}.json"
@@ -139,10 +144,13 @@ def _timing_bound(cfg: GatewayConfig, scenario: Scenario, params: PlantParams,
             pass
     from sim.road import EffectiveRoad
 
-    pas_cfg = replace(cfg, controller=replace(cfg.controller, kind="passive"))
     delays = [params.inverter.delay_s + s * dt for s in shifts]
-    plants = [with_plant_value(params, "inverter.delay_s", d) for d in delays]
-    passives = [bnd._plain_run("passive", pas_cfg, scenario, p, seed) for p in plants]
+    plants = [params if s == 0 else with_plant_value(params, "inverter.delay_s", d)
+              for s, d in zip(shifts, delays, strict=True)]
+    passives = [passive if s == 0 else bnd._plain_run("passive", pas_cfg, scenario, p, seed)
+                for s, p in zip(shifts, plants, strict=True)]
+    nmpcs = [nmpc if s == 0 else bnd._plain_run("nmpc", cfg, scenario, p, seed)
+             for s, p in zip(shifts, plants, strict=True)]
     setups = [bnd.build_problem(cfg, scenario, p, r, lead_in=True)
               for p, r in zip(plants, passives, strict=True)]
     k_lo = min(st.k0 for st in setups)
@@ -158,7 +166,6 @@ def _timing_bound(cfg: GatewayConfig, scenario: Scenario, params: PlantParams,
         (st.k0 - k_lo, Shooting(p, road, st.prob, r.result.signals.vp, a, opt.SPEED_TOL_M_S,
                                 opt.SPEED_WEIGHT))
         for p, r, st in zip(plants, passives, setups, strict=True)]) for a in opt.SMOOTHING]
-    nmpc = bnd._plain_run("nmpc", cfg, scenario, params, seed)
     u_plain = np.asarray(plain.bound.u, dtype=float)
     u_nmpc = np.array([0.0] + [r.correction for r in nmpc.run.records])
     starts = {"nmpc": _window(u_nmpc, k_lo, k_hi), "bound": _window(u_plain, k_lo, k_hi),
@@ -167,17 +174,16 @@ def _timing_bound(cfg: GatewayConfig, scenario: Scenario, params: PlantParams,
     say(f"bound: timing bound over {len(shifts)} delays, {len(starts)} starts")
     res = opt.optimise(stages, starts, lo, hi, say=lambda text: say(f"bound: timing: {text}"))
     best = min((r for r in res if not r.pruned), key=lambda r: r.objective)
-    passive = passives[len(shifts) // 2]
     n_all = len(passive.run.records) + 1
     seqs = {"bound_timing": bnd._full(k_lo, np.round(best.u, 2), n_all),
             "bound": np.asarray(plain.bound.u, dtype=float)}
     pcfg = replace(cfg, safety=bnd.physical_safety(cfg.safety))
     red: dict[str, dict[str, list[float]]] = {
         c: {k: [] for k in KPIS} for c in ("nmpc", "bound", "bound_timing")}
-    for d, plant, pas in zip(delays, plants, passives, strict=True):
+    for d, plant, pas, nm in zip(delays, plants, passives, nmpcs, strict=True):
         say(f"bound: timing: replays on a {d * 1000:.0f} ms delay")
         p_k = pas.result.kpis
-        runs = {"nmpc": bnd._plain_run("nmpc", cfg, scenario, plant, seed).result.kpis}
+        runs = {"nmpc": nm.result.kpis}
         for c, u in seqs.items():
             runs[c] = bnd._replay(c, pcfg, scenario, plant, seed,
                                   bnd.Schedule(0.0, dt, u), None)[1].kpis

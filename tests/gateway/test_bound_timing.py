@@ -1,4 +1,4 @@
-"""The timing bound: the shift and its adjoint, the objective's gradient, the report."""
+"""The timing bound: the objective's gradient, the robust optimum, the report, the CLI."""
 
 from __future__ import annotations
 
@@ -95,7 +95,7 @@ def test_report_json_and_table(capsys: pytest.CaptureFixture[str]) -> None:
     assert row.split()[-2:] == ["2.0", "4.7"]  # least and mean over the delays
 
 
-def test_cli_takes_the_spread(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_cli_takes_the_spread() -> None:
     import argparse
 
     parser = argparse.ArgumentParser()
