@@ -17,6 +17,7 @@ from importlib import metadata
 from typing import Any
 
 from gateway.common import log as glog
+from gateway.common import mf4
 from gateway.common.schema import ConfigError
 
 # (command, module, one-line help), in the order `--help` lists them.
@@ -99,6 +100,7 @@ def _command_of(argv: Sequence[str]) -> str | None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the process exit code (2 for configuration errors)."""
+    mf4.defer()  # python-can without MF4 until a trace needs it (start-up time)
     args_in = list(sys.argv[1:] if argv is None else argv)
     command = _command_of(args_in)
     try:

@@ -22,6 +22,10 @@ residuals' lag-1 correlation (fewer independent samples). Events are combined by
 inverse-variance mean whose interval is widened to the spread between events
 (`combine`). The same functions serve `quadgw identify` (offline) and the daemon
 (`OnlineIdentifier`, which calls them on a rolling buffer of its own cycles).
+
+SciPy is imported by the functions that use it, and by `OnlineIdentifier` when it is
+built: a daemon without identification does not load it (most of a second at start-up),
+and one with it loads it at start-up, not in the control loop.
 """
 
 from __future__ import annotations
@@ -32,8 +36,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import least_squares
-from scipy.signal import lfilter
 
 from gateway.common.schema import rng
 
@@ -137,6 +139,8 @@ def simulate(u: FloatArray, y0: float, k0: int, k1: int, dt: float, delay: float
     i2 = np.clip(k - n, 0, len(u) - 1)
     i1 = np.clip(k - n - 1, 0, len(u) - 1)
     v = c1 * u[i1] + c2 * u[i2]
+    from scipy.signal import lfilter  # here, not at the top: see the module docstring
+
     s = lfilter([1.0], [1.0, -a], v)
     m = np.arange(1, k1 - k0 + 1)
     out = np.empty(k1 - k0 + 1)
@@ -234,6 +238,8 @@ def fit_event(t: FloatArray, u: FloatArray, y: FloatArray, ev: Event,
     def res(p: FloatArray) -> FloatArray:
         return simulate(u, float(yy[0]), ev.k0, ev.k1, dt, float(p[0]), float(p[1])) - yy
 
+    from scipy.optimize import least_squares  # see the module docstring
+
     sol = least_squares(res, np.array(x0), bounds=(lo, hi), diff_step=1e-4, x_scale=(0.01, 0.01),
                         xtol=1e-10, ftol=1e-10)
     r = np.asarray(sol.fun, dtype=float)
@@ -296,6 +302,9 @@ class OnlineIdentifier:
     """
 
     def __init__(self, settings: IdentSettings, dt: float) -> None:
+        import scipy.optimize  # loaded now, not in the control loop
+        import scipy.signal  # noqa: F401
+
         self.s, self.dt = settings, dt
         size = round((settings.max_window_s + settings.max_delay_s + settings.pre_s
                       + settings.change_span_s) / dt) + 10  # the longest window and its past

@@ -20,6 +20,7 @@ from pathlib import Path
 import can
 from can.io.generic import TextIOMessageWriter
 
+from gateway.common import mf4
 from gateway.common.log import RateLimitedLog, kv
 
 _LOG = logging.getLogger("quadgw.trace")
@@ -64,6 +65,7 @@ class TraceRecorder(can.Listener):
         if queue_size < 1:
             raise TraceError(f"queue_size must be >= 1, got {queue_size}")
         self.max_bytes = max_bytes
+        mf4.require_for(self.path)
         try:
             self._writer: can.io.generic.MessageWriter = (
                 can.SizedRotatingLogger(self.path, max_bytes=max_bytes) if max_bytes > 0

@@ -20,6 +20,7 @@ from typing import Any
 import can
 import numpy as np
 
+from gateway.common import mf4
 from gateway.common.codec import Codec, Decoded
 from gateway.common.messages import PROTECTION_SIGNALS
 from gateway.tools import kpi
@@ -67,6 +68,7 @@ def iter_frames(path: str | Path, warnings: list[str] | None = None) -> Iterator
     p = Path(path)
     if p.is_file() and p.stat().st_size == 0:
         raise AnalysisError(f"{p}: cannot read trace: the file is empty")
+    mf4.require_for(p)
     try:
         reader = can.LogReader(p)
     except Exception as exc:  # each format's reader fails its own way on garbage

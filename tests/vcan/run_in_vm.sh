@@ -282,7 +282,10 @@ echo "guest: starting pytest"
 QUADGW_VCAN_T0=$(now)
 export QUADGW_VCAN_T0
 echo "$QUADGW_VCAN_T0" >"$results/guest-pytest-start"
-"$venv/bin/python" -m pytest "${pytest_args[@]}"
+# pytest, with python-can loaded without its MF4 support (asammdf and pandas, tens of
+# seconds here; the tier reads and writes no MF4 trace), as the quadgw processes load it
+"$venv/bin/python" -c 'import sys; from gateway.common import mf4; mf4.defer()
+import pytest; sys.exit(pytest.main(sys.argv[1:]))' "${pytest_args[@]}"
 rc=$?
 now >"$results/guest-pytest-end"
 echo "$rc" >"$results/guest-pytest-rc"
