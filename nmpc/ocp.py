@@ -44,6 +44,7 @@ output (eq 35) and reference (eq 37), which may depend on the driver's request.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Protocol, TypeAlias
@@ -314,16 +315,50 @@ def _rk4(x: Any, cmd: Any, road0: Any, road1: Any, h: Any, model: PredictionMode
 
 @dataclass(frozen=True)
 class Ocp:
-    """Symbolic OCP: decision U, packed parameters P, residual and prediction."""
+    """Symbolic OCP: grid, model and layout; decision U, packed parameters P, residual
+    and prediction.
+
+    The residual and the predicted states are built on first use: the single-shooting
+    graph takes seconds of SX construction (a minute in an emulated test VM), and the
+    real-time controller, which runs the compact compiled functions of
+    `nmpc.sensitivity`, needs only the grid and the layout.
+    """
 
     grid: Grid
     params: Model
     layout: ParamLayout
-    u: ca.SX
-    p: ca.SX
-    residual: ca.SX
-    states: ca.SX  # N_STATES x n_nodes
-    accel: ca.SX  # 1 x n_nodes
+    setup: _Setup = field(repr=False, compare=False)
+
+    @property
+    def u(self) -> ca.SX:
+        """Decision: the correction of each control interval."""
+        u: ca.SX = self.setup.u
+        return u
+
+    @property
+    def p(self) -> ca.SX:
+        """The packed parameters (`layout`)."""
+        p: ca.SX = self.setup.p
+        return p
+
+    @property
+    def residual(self) -> ca.SX:
+        """The residual of eq 34 (J = |r|^2 / 2)."""
+        return self._graph[0]
+
+    @property
+    def states(self) -> ca.SX:
+        """Predicted states, N_STATES x n_nodes."""
+        return self._graph[1]
+
+    @property
+    def accel(self) -> ca.SX:
+        """Predicted body acceleration, 1 x n_nodes."""
+        return self._graph[2]
+
+    @functools.cached_property
+    def _graph(self) -> tuple[ca.SX, ca.SX, ca.SX]:
+        return _shoot(self.setup)
 
 
 @dataclass(frozen=True)
@@ -415,8 +450,13 @@ def lash_rows(st: _Setup, states: list[Any]) -> list[Any]:
 
 
 def build_ocp(settings: NmpcSettings, params: Model) -> Ocp:
-    """Single-shooting residual of eq 34 as CasADi SX expressions."""
+    """Single-shooting residual of eq 34 as CasADi SX expressions (built on first use)."""
     st = _setup(settings, params, ca.SX)
+    return Ocp(st.grid, params, st.layout, st)
+
+
+def _shoot(st: _Setup) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """Residual, states and accelerations of the single-shooting OCP (eqs 27-37)."""
     p, lay, grid, model = st.p, st.layout, st.grid, st.model
     x = p[lay.x0]
     t_req = p[lay.torque_request]
@@ -430,7 +470,7 @@ def build_ocp(settings: NmpcSettings, params: Model) -> Ocp:
     res = _rows(st, [s[0] for s in states], accel, st.u, p[lay.prev_correction], a_ref,
                 states[0][0] + p[lay.speed_offset])
     res = ca.vertcat(res, *lash_rows(st, states))
-    return Ocp(grid, params, lay, st.u, p, res, ca.horzcat(*states), ca.horzcat(*accel))
+    return res, ca.horzcat(*states), ca.horzcat(*accel)
 
 
 def weight_vector(settings: NmpcSettings) -> FloatArray:

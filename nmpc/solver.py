@@ -119,7 +119,7 @@ def qp_options(name: str, n: int) -> dict[str, Any]:
 # Built problems per (structural settings, model): building the SX graph and hashing its
 # C source costs seconds, so controllers of the same problem (tests, tuning, lockstep
 # runs in one process) share the compiled functions; each keeps its own buffers and state.
-_BUILT: dict[tuple[Any, ...], tuple[Ocp, ca.Function, ca.Function, ca.Function]] = {}
+_BUILT: dict[tuple[Any, ...], tuple[Ocp, ca.Function, ca.Function]] = {}
 
 
 def _structure_key(s: NmpcSettings, p: ModelParams) -> tuple[Any, ...]:
@@ -128,7 +128,7 @@ def _structure_key(s: NmpcSettings, p: ModelParams) -> tuple[Any, ...]:
 
 
 def _build(s: NmpcSettings, p: ModelParams, ocp: Ocp | None
-           ) -> tuple[Ocp, ca.Function, ca.Function, ca.Function]:
+           ) -> tuple[Ocp, ca.Function, ca.Function]:
     key = _structure_key(s, p)
     if ocp is None and key in _BUILT:
         return _BUILT[key]
@@ -142,8 +142,7 @@ def _build(s: NmpcSettings, p: ModelParams, ocp: Ocp | None
                           ca.densify(ca.mtimes(jac.T, o.residual))])
         res = ca.Function("quadgw_nmpc_res", [o.u, o.p], [o.residual])
     cache = Path(s.cache_dir) if s.cache_dir else None
-    built = (o, compiled(gn, cache, s.compile), compiled(res, cache, s.compile),
-             ca.Function("quadgw_nmpc_predict", [o.u, o.p], [o.states, o.accel]))
+    built = (o, compiled(gn, cache, s.compile), compiled(res, cache, s.compile))
     if ocp is None:
         _BUILT[key] = built
     return built
@@ -159,12 +158,12 @@ class RtiController:
         if ocp is not None and (ocp.params != self.params or ocp.grid != make_grid(
                 self.settings, self.params)):
             raise ValueError("the OCP was built for other model parameters or another grid")
-        self.ocp, gn, res, predict = _build(self.settings, self.params, ocp)
+        self.ocp, gn, res = _build(self.settings, self.params, ocp)
         o, s = self.ocp, self.settings
         n = o.grid.n_controls
         self._gn = _Buffered(gn)
         self._res = _Buffered(res)
-        self._predict = predict
+        self._predict: ca.Function | None = None  # built by the first `predict`
         qp = ca.conic("quadgw_nmpc_qp", s.qp_solver,
                       {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity(0, n)},
                       qp_options(s.qp_solver, n))
@@ -307,6 +306,10 @@ class RtiController:
             self._pack(p, x0, preview, pending, torque_request, 0.0)
         except _Failure as exc:
             raise ValueError(str(exc)) from None
+        if self._predict is None:  # the whole single-shooting graph: seconds, once
+            o = self.ocp
+            self._predict = ca.Function("quadgw_nmpc_predict", [o.u, o.p],
+                                        [o.states, o.accel])
         states, accel = self._predict(np.asarray(sequence, dtype=np.float64), p)
         return self.preview_times(), np.array(states).T, np.array(accel).ravel()
 

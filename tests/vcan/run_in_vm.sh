@@ -160,7 +160,8 @@ verdict() {
     exit "$rc"
 }
 
-pytest_args=(-m vcan tests/vcan --junitxml="$junit" -p no:cacheprovider "$@")
+# the tier uses no hypothesis: its plugin is seconds of the guest's start-up
+pytest_args=(-m vcan tests/vcan --junitxml="$junit" -p no:cacheprovider -p no:hypothesispytest "$@")
 
 prepare_results() {
     mkdir -p "$results"
