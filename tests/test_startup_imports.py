@@ -28,7 +28,8 @@ def test_daemon_and_plant_start_without_scipy_or_asammdf(tmp_path: Path) -> None
         from gateway.common import mf4
         took = mf4.defer()
         import gateway.daemon, gateway.assemble, sim.realtime, sim.node
-        print(json.dumps({{"took": took, "loaded": [m for m in {HEAVY!r} if sys.modules.get(m) is not None]}}))
+        loaded = [m for m in {HEAVY!r} if sys.modules.get(m) is not None]
+        print(json.dumps({{"took": took, "loaded": loaded}}))
         """, tmp_path)
     assert got == {"took": True, "loaded": []}
 
@@ -76,3 +77,17 @@ def test_online_identification_loads_scipy_when_built(tmp_path: Path) -> None:
         print(json.dumps({"before": before, "after": "scipy.optimize" in sys.modules}))
         """, tmp_path)
     assert got == {"before": False, "after": True}
+
+
+def test_the_console_script_defers_mf4_for_a_plant_run(tmp_path: Path) -> None:
+    """`quadgw plant` through the console script's entry point: python-can without MF4."""
+    got = _run(f"""
+        import json, sys
+        import gateway.cli
+        first = "can" in sys.modules  # the entry module must not import python-can
+        rc = gateway.cli.main(["plant", "--interface", "virtual", "--channel", "imports",
+                               "--duration", "0.02", "--log-level", "error"])
+        print(json.dumps({{"first": first, "rc": rc,
+                          "loaded": [m for m in {HEAVY!r} if sys.modules.get(m) is not None]}}))
+        """, tmp_path)
+    assert got == {"first": False, "rc": 0, "loaded": []}

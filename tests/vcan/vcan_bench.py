@@ -43,7 +43,6 @@ from vcan_frames import (
     solver_budget_failures,
 )
 from vcan_procs import (
-    asammdf_hidden,
     quadgw_command,
     scale_choice,
     start_process,
@@ -51,7 +50,11 @@ from vcan_procs import (
 )
 from vcan_reference import Reference, ReferenceRun, measure_cycle_ms
 
-SCREEN_SHARE = 0.5
+# A candidate is not tried when the gateway's cycle, timed in this process, fills more
+# than this share of its period: the daemon shares the two vCPUs with the plant, its
+# receive thread and candump, and in every recorded run under emulation a trial whose
+# period was under four such cycles missed deadlines (tests/vcan/README.md).
+SCREEN_SHARE = 0.25
 CANDUMP_RCVBUF = 32 << 20  # bytes asked for candump's queue (root: SO_RCVBUFFORCE)
 
 
@@ -84,7 +87,7 @@ class VcanBench:
         self.trials: list[Trial] = []
         self._reference = ReferenceRun()
         self._reference.start()  # paused until the bench waits for a process to start
-        self.env = asammdf_hidden(workdir)
+        self.env = dict(os.environ)
         self.nmpc_lap: Lap | None = None
         self.passive_lap: Lap | None = None
         self.frames: list[BusFrame] = []

@@ -80,26 +80,6 @@ def scale_choice(config: pytest.Config) -> tuple[float | None, tuple[float, ...]
     return None, tuple(sorted(scales))
 
 
-def asammdf_hidden(workdir: Path) -> dict[str, str]:
-    """The environment for the bench's Python processes: `asammdf` made unimportable.
-
-    python-can imports `can.io.mf4` at import time, and that imports asammdf (pandas,
-    numpy) when it is installed: about half a minute of every Python start in the VM. The
-    bench's processes write and read candump .log files only, so a stub module that raises
-    ImportError stands in for asammdf (python-can then treats MF4 as unavailable).
-    QUADGW_VCAN_KEEP_ASAMMDF=1 keeps the real one.
-    """
-    env = dict(os.environ)
-    if os.environ.get("QUADGW_VCAN_KEEP_ASAMMDF") == "1":
-        return env
-    stub = workdir / "pythonpath"
-    stub.mkdir(exist_ok=True)
-    (stub / "asammdf.py").write_text(
-        'raise ImportError("asammdf hidden in the vcan0 bench (see tests/vcan/vcan_bench.py)")\n')
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(stub), env.get("PYTHONPATH")) if p)
-    return env
-
-
 def write_daemon_configs(workdir: Path) -> None:
     """nmpc.yaml and passive.yaml for the bench's daemons: the packaged defaults (or the
     file named by QUADGW_VCAN_GATEWAY_CONFIG, to try a configuration on vcan0) with
