@@ -52,9 +52,9 @@ from vcan_reference import Reference, ReferenceRun, measure_cycle_ms
 
 # A candidate is not tried when the gateway's cycle, timed in this process, fills more
 # than this share of its period: the daemon shares the two vCPUs with the plant, its
-# receive thread and candump, and in every recorded run under emulation a trial whose
-# period was under four such cycles missed deadlines (tests/vcan/README.md).
-SCREEN_SHARE = 0.25
+# receive thread and candump, and under emulation the trials whose period was under five
+# such cycles failed in every recorded run but the oldest two (tests/vcan/README.md).
+SCREEN_SHARE = 0.2
 CANDUMP_RCVBUF = 32 << 20  # bytes asked for candump's queue (root: SO_RCVBUFFORCE)
 
 
