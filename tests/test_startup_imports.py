@@ -91,3 +91,23 @@ def test_the_console_script_defers_mf4_for_a_plant_run(tmp_path: Path) -> None:
                           "loaded": [m for m in {HEAVY!r} if sys.modules.get(m) is not None]}}))
         """, tmp_path)
     assert got == {"first": False, "rc": 0, "loaded": []}
+
+
+def test_the_packaged_controller_does_not_build_the_single_shooting_graph(
+        tmp_path: Path) -> None:
+    """The daemon's NMPC runs the compact compiled functions; the whole graph (seconds of
+    SX construction) is built only when something asks for it, such as `predict`."""
+    got = _run("""
+        import json
+        import numpy as np
+        from gateway.assemble import make_controller
+        from gateway.config import load_config
+        cfg = load_config()
+        ctrl = make_controller(cfg, 0.01)
+        rti = ctrl.solver
+        built = "_graph" in vars(rti.ocp)
+        rti.predict(np.zeros(rti.n_controls), *[np.zeros(s) for s in (
+            rti.ocp.layout.x0.stop, rti.preview_shape, rti.n_pending)], 0.0)
+        print(json.dumps({"built": built, "after_predict": "_graph" in vars(rti.ocp)}))
+        """, tmp_path)
+    assert got == {"built": False, "after_predict": True}
