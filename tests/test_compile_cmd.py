@@ -41,3 +41,40 @@ def test_compile_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     assert main(["compile", "--config", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "controller.nmpc.q_acc" in err[0]
+
+
+def test_threads_asking_for_the_same_function_compile_it_once(tmp_path: Path) -> None:
+    """Two threads of one process (a lockstep run beside a background reference run) ask
+    for the same uncompiled function at once: one compile, both get the compiled one."""
+    import threading
+
+    if casadi_build.compiler() is None:
+        pytest.skip("no C compiler")
+    x = ca.SX.sym("x", 3)
+    fn = ca.Function("quadgw_test_race", [x], [ca.sin(x) * 2.0 + x[0] ** 3])
+    lines: list[str] = []
+    glog.on_progress(lines.append)
+    got: list[ca.Function] = []
+    errors: list[BaseException] = []
+    start = threading.Barrier(2)
+
+    def build() -> None:
+        start.wait()
+        try:
+            got.append(casadi_build.compiled(fn, cache_dir=tmp_path))
+        except BaseException as exc:  # the failure this test is about
+            errors.append(exc)
+
+    threads = [threading.Thread(target=build) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    glog.on_progress(None)
+    assert not errors
+    assert [f.name() for f in got] == ["quadgw_test_race"] * 2
+    assert all(f.class_name() == "External" for f in got)  # loaded from the shared object
+    assert sum(line.startswith("compiling quadgw_test_race") for line in lines) == 1
+    assert [p.name for p in tmp_path.iterdir()] == [
+        next(p.name for p in tmp_path.iterdir())]  # one .so, no temporary file left
+    assert float(got[0](ca.DM([1.0, 0.0, 0.0]))[0]) == pytest.approx(2.0 * 0.8414709848 + 1.0)

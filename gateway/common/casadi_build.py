@@ -3,7 +3,9 @@
 Used by the NMPC (prediction, residuals, Jacobians) and by the plant (its integrator step):
 a function is generated and compiled the first time its settings are seen, keyed on a hash
 of the generated C source, and loaded from the cache afterwards. Where no C compiler is
-available the interpreted function is returned and a warning is logged once.
+available the interpreted function is returned and a warning is logged once. Threads of
+one process that ask for the same function compile it once (a lock per shared object);
+processes that race write their own temporary files and the last rename wins.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -23,6 +26,13 @@ from gateway.common.log import progress
 
 _LOG = logging.getLogger("quadgw.build")
 _WARNED: set[str] = set()
+_LOCKS: dict[Path, threading.Lock] = {}
+_LOCKS_GUARD = threading.Lock()
+
+
+def _lock_for(path: Path) -> threading.Lock:
+    with _LOCKS_GUARD:
+        return _LOCKS.setdefault(path, threading.Lock())
 
 
 def default_cache_dir() -> Path:
@@ -57,25 +67,38 @@ def compiled(fn: ca.Function, cache_dir: Path | None = None, enable: bool = True
         source = src_path.read_bytes()
         key = hashlib.sha256(source + str(ca.CasadiMeta.version()).encode()).hexdigest()[:16]
         so_path = cache / f"{fn.name()}_{key}.so"
-        if not so_path.exists():
-            cache.mkdir(parents=True, exist_ok=True)
-            tmp_so = cache / f".{so_path.name}.{os.getpid()}.tmp"
-            cmd = [cc, "-O2", "-fPIC", "-shared", str(src_path), "-o", str(tmp_so), "-lm"]
-            progress(f"compiling {fn.name()} to C ({len(source) // 1024} kB; once, then "
-                     f"cached in {cache}) ...")
-            t0 = time.monotonic()
-            try:
-                subprocess.run(cmd, check=True, capture_output=True, timeout=600)
-            except (OSError, subprocess.SubprocessError) as exc:
-                _warn_once(fn.name(), f"compilation failed ({exc}); using the interpreted function")
+        with _lock_for(so_path):
+            if not so_path.exists() and not _compile(fn, cc, src_path, so_path, len(source)):
                 return fn
-            os.replace(tmp_so, so_path)
-            progress(f"compiled {fn.name()} in {time.monotonic() - t0:.0f} s")
     try:
         return ca.external(fn.name(), str(so_path))
     except RuntimeError as exc:
         _warn_once(fn.name(), f"loading {so_path.name} failed ({exc}); interpreting instead")
         return fn
+
+
+def _compile(fn: ca.Function, cc: str, src_path: Path, so_path: Path, size: int) -> bool:
+    """Compile `src_path` to `so_path` through a temporary file of this call's own; False
+    (with a warning) when the compiler fails."""
+    so_path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{so_path.name}.", suffix=".tmp",
+                                    dir=so_path.parent)
+    os.close(fd)
+    tmp_so = Path(tmp_name)
+    cmd = [cc, "-O2", "-fPIC", "-shared", str(src_path), "-o", str(tmp_so), "-lm"]
+    progress(f"compiling {fn.name()} to C ({size // 1024} kB; once, then cached in "
+             f"{so_path.parent}) ...")
+    t0 = time.monotonic()
+    try:
+        subprocess.run(cmd, check=True, capture_output=True, timeout=600)
+        os.chmod(tmp_so, 0o755)
+        os.replace(tmp_so, so_path)
+    except (OSError, subprocess.SubprocessError) as exc:
+        tmp_so.unlink(missing_ok=True)
+        _warn_once(fn.name(), f"compilation failed ({exc}); using the interpreted function")
+        return False
+    progress(f"compiled {fn.name()} in {time.monotonic() - t0:.0f} s")
+    return True
 
 
 def _warn_once(name: str, text: str) -> None:

@@ -231,9 +231,10 @@ fi
 
 prepare_results
 
-# The NMPC's CasADi functions are compiled to C once and cached (XDG_CACHE_HOME). gcc under
-# software emulation takes minutes for them, the host seconds to a minute: compile them
-# into the guest's cache folder here (kept between runs; nothing to do when it is warm).
+# The NMPC's and the plant's CasADi functions are compiled to C once and cached
+# (XDG_CACHE_HOME). gcc under software emulation takes minutes for them, the host seconds
+# to a minute: compile them into the guest's cache folder here (kept between runs;
+# nothing to do when it is warm).
 warm_cache() {
     [[ ${QUADGW_VCAN_NO_WARM:-0} != 1 ]] || return 0
     local t0 env_args=(XDG_CACHE_HOME="$results/cache")
@@ -241,8 +242,12 @@ warm_cache() {
     [[ -z $pythonpath ]] || env_args+=(PYTHONPATH="$pythonpath")
     if (cd "$root" && env "${env_args[@]}" "$py" -c '
 from gateway.assemble import make_controller
+from gateway.common.casadi_build import compiled
 from gateway.config import load_config
-make_controller(load_config(), 0.01)') >"$results/warm-cache.log" 2>&1; then
+from sim.params import load_params
+from sim.vehicle import build_step
+make_controller(load_config(), 0.01)
+compiled(build_step(load_params()))') >"$results/warm-cache.log" 2>&1; then
         log "CasADi cache for the guest ready in $(span "$t0" "$(date +%s.%N)") s"
     else
         log "warning: could not compile the NMPC on the host (see ${results#"$root"/}/warm-cache.log); the guest will"
