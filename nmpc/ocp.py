@@ -357,6 +357,11 @@ class Ocp:
         return self._graph[2]
 
     @functools.cached_property
+    def prediction(self) -> ca.Function:
+        """(U, P) -> (states, accel): the prediction of the whole horizon (built once)."""
+        return ca.Function("quadgw_nmpc_predict", [self.u, self.p], [self.states, self.accel])
+
+    @functools.cached_property
     def _graph(self) -> tuple[ca.SX, ca.SX, ca.SX]:
         return _shoot(self.setup)
 

@@ -163,7 +163,6 @@ class RtiController:
         n = o.grid.n_controls
         self._gn = _Buffered(gn)
         self._res = _Buffered(res)
-        self._predict: ca.Function | None = None  # built by the first `predict`
         qp = ca.conic("quadgw_nmpc_qp", s.qp_solver,
                       {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity(0, n)},
                       qp_options(s.qp_solver, n))
@@ -306,11 +305,8 @@ class RtiController:
             self._pack(p, x0, preview, pending, torque_request, 0.0)
         except _Failure as exc:
             raise ValueError(str(exc)) from None
-        if self._predict is None:  # the whole single-shooting graph: seconds, once
-            o = self.ocp
-            self._predict = ca.Function("quadgw_nmpc_predict", [o.u, o.p],
-                                        [o.states, o.accel])
-        states, accel = self._predict(np.asarray(sequence, dtype=np.float64), p)
+        # the whole single-shooting graph: seconds, once per OCP (controllers share it)
+        states, accel = self.ocp.prediction(np.asarray(sequence, dtype=np.float64), p)
         return self.preview_times(), np.array(states).T, np.array(accel).ravel()
 
     def bounds(self, torque_request: float) -> tuple[float, float]:

@@ -75,6 +75,6 @@ def test_threads_asking_for_the_same_function_compile_it_once(tmp_path: Path) ->
     assert [f.name() for f in got] == ["quadgw_test_race"] * 2
     assert all(f.class_name() == "External" for f in got)  # loaded from the shared object
     assert sum(line.startswith("compiling quadgw_test_race") for line in lines) == 1
-    assert [p.name for p in tmp_path.iterdir()] == [
-        next(p.name for p in tmp_path.iterdir())]  # one .so, no temporary file left
+    files = list(tmp_path.iterdir())
+    assert len(files) == 1 and files[0].suffix == ".so"  # no temporary file left
     assert float(got[0](ca.DM([1.0, 0.0, 0.0]))[0]) == pytest.approx(2.0 * 0.8414709848 + 1.0)

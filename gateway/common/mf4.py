@@ -17,7 +17,6 @@ import importlib
 import sys
 
 _PACKAGE = "asammdf"
-_state = {"deferred": False}
 
 
 def defer() -> bool:
@@ -26,22 +25,19 @@ def defer() -> bool:
     if "can" in sys.modules or _PACKAGE in sys.modules:
         return False
     sys.modules[_PACKAGE] = None  # type: ignore[assignment]  # an import of it fails
-    _state["deferred"] = True
     return True
 
 
 def deferred() -> bool:
-    """True while asammdf is kept out by `defer()`."""
-    return _state["deferred"]
+    """True while asammdf is kept out by `defer()` (None in `sys.modules`)."""
+    return _PACKAGE in sys.modules and sys.modules[_PACKAGE] is None
 
 
 def require() -> None:
     """Give python-can its MF4 reader and writer (a no-op unless `defer()` took effect)."""
-    if not _state["deferred"]:
+    if not deferred():
         return
-    _state["deferred"] = False
-    if sys.modules.get(_PACKAGE, _PACKAGE) is None:
-        del sys.modules[_PACKAGE]
+    del sys.modules[_PACKAGE]
     module = sys.modules.get("can.io.mf4")
     if module is not None:  # python-can was imported without asammdf: run its MF4 again
         importlib.reload(module)

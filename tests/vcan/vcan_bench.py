@@ -87,7 +87,6 @@ class VcanBench:
         self.trials: list[Trial] = []
         self._reference = ReferenceRun()
         self._reference.start()  # paused until the bench waits for a process to start
-        self.env = dict(os.environ)
         self.nmpc_lap: Lap | None = None
         self.passive_lap: Lap | None = None
         self.frames: list[BusFrame] = []
@@ -283,7 +282,7 @@ class VcanBench:
         argv = [*self.quadgw, "run", "--config", self.dir / f"{kind}.yaml", "--interface",
                 "socketcan", "--channel", self.channel, "--route", self.route, "--time-scale",
                 f"{scale:g}", "--trace", trace]
-        run = DaemonRun(kind, scale, start_process(argv, self.dir / f"{name}.out", env=self.env),
+        run = DaemonRun(kind, scale, start_process(argv, self.dir / f"{name}.out"),
                         trace, time.time(), softnet_dropped0=softnet_dropped())
         self.daemon = run
         self.daemons.append(run)
@@ -328,7 +327,7 @@ class VcanBench:
         name = self._name(f"plant-x{scale:g}")
         argv = [*self.quadgw, "plant", "--scenario", SCENARIO, "--interface", "socketcan",
                 "--channel", self.channel, "--time-scale", f"{scale:g}", "--loop"]
-        run = PlantRun(scale, start_process(argv, self.dir / f"{name}.out", env=self.env),
+        run = PlantRun(scale, start_process(argv, self.dir / f"{name}.out"),
                        time.time())
         self.plant = run
         self.plants.append(run)
@@ -356,7 +355,7 @@ class VcanBench:
         """Run a short `quadgw` command (the lockstep reference may use the CPU meanwhile)."""
         with self._reference.running():
             return subprocess.run([*self.quadgw, *(str(a) for a in args)], capture_output=True,
-                                  text=True, timeout=timeout, env=self.env)
+                                  text=True, timeout=timeout)
 
     def close(self) -> None:
         for run in (self.daemon, self.plant):
