@@ -6,21 +6,25 @@ functions of `nmpc.sensitivity` (one RK4 substep, with forward sensitivities, ca
 the horizon: a tenth of the machine code of the spelled-out SX form, which a cycle after a
 sleep has to load from a cold cache), and compiled to C through
 `gateway.common.casadi_build.compiled`; an OCP given by the caller is differentiated as
-SX. The box QP of each Gauss-Newton step is a CasADi conic built once. All are evaluated
-through CasADi function buffers over preallocated numpy arrays, so a call allocates no
-DM. Each `solve` shifts the previous solution onto the new grid, runs `iterations`
+SX. One Gauss-Newton step is one CasADi function (`rti_step_function`): the compiled
+H and g, the box QP (a CasADi conic built once), the clipped new sequence and the QP's
+own optimality check, so a step crosses from Python into CasADi once. It is evaluated
+through a function buffer over preallocated numpy arrays, so a call allocates no DM.
+Each `solve` shifts the previous solution onto the new grid, runs `iterations`
 Gauss-Newton steps (1 by default: the real-time iteration) and returns the first
-correction.
+correction; the cost J of the result is evaluated only when asked (`solution_cost`).
 
 QP plugin: daqp (dual active set, exact on a box QP, silent) is the default; osqp
-(ADMM, inexact on near-zero costs), qpoases (prints a banner) and hpipm (stale through a
-function buffer, so called the ordinary way) are accepted. The problem is nearly
-linear-quadratic in the corrections, so one Gauss-Newton step lands close to the optimum.
-`quadgw bench solver --json` measures the step against a full ipopt solve in the same run.
+(ADMM, inexact on near-zero costs), qpoases (prints a banner) and hpipm are accepted.
+A QP step is accepted when it meets the box QP's optimality (KKT) conditions to within
+`QP_TOL_NM`, whatever the plugin reports: the check is part of the step's function.
+The problem is nearly linear-quadratic in the corrections, so one Gauss-Newton step lands
+close to the optimum. `quadgw bench solver --json` measures the step against a full
+ipopt solve in the same run.
 
-Failures never raise: a non-finite input or output, a QP failure, an exception or a solve
-over `budget_ms` give correction 0 with ok False and a status naming the reason, reset
-the warm start, count the reason in `failures` and log one line per reason per 5 s on
+Failures never raise: a non-finite input or output, a QP step that is not optimal, an
+exception or a solve over `budget_ms` give correction 0 with ok False and a status naming
+the reason, reset the warm start, count the reason in `failures` and log one line per reason per 5 s on
 the "quadgw.nmpc" logger. The returned sequence is clipped to the box as a final guard.
 """
 
@@ -29,7 +33,6 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple, cast
 
@@ -55,15 +58,19 @@ __all__ = ["NmpcSettings", "RtiController", "SolveResult"]
 
 FloatArray = NDArray[np.float64]
 _LOG = logging.getLogger("quadgw.nmpc")
-# hpipm (CasADi 3.8.2) keeps returning its first solution when evaluated through a
-# function buffer, while reporting success: it goes through the ordinary call instead
-_NO_BUFFER = frozenset({"hpipm"})
 _H_REG = 1e-12  # added to the Gauss-Newton Hessian diagonal (typical entries 1e-5..1e-2)
+# The largest KKT residual of an accepted QP step [N m]: a hundredth of the torque
+# frame's resolution (0.01 N m). Exact plugins (daqp, qpoases) give about 1e-14, osqp
+# 1e-7 at most on the controller's problems.
+QP_TOL_NM = 1e-4
 LOG_INTERVAL_S = 5.0
 
 
 class SolveResult(NamedTuple):
-    """Outcome of one controller call; `correction` is the one to apply now [N m]."""
+    """Outcome of one controller call; `correction` is the one to apply now [N m].
+
+    `params` is the solve's parameter vector (None on failure), kept so that
+    `RtiController.solution_cost` can evaluate J when somebody asks: the loop does not."""
 
     correction: float
     sequence: FloatArray
@@ -71,7 +78,7 @@ class SolveResult(NamedTuple):
     status: str
     iterations: int
     solve_time_ms: float
-    cost: float
+    params: FloatArray | None
 
 
 def _clip(u: FloatArray, lo: float, hi: float) -> FloatArray:
@@ -100,8 +107,29 @@ class _Buffered:
         for i, r in enumerate(self.res):
             bind.set_res(i, memoryview(cast(Any, r)))
 
-    def success(self) -> bool:
-        return bool(self.buf.stats().get("success", False))
+
+def rti_step_function(gn: ca.Function, qp: ca.Function) -> ca.Function:
+    """(U0, P, lo, hi) -> (U1, kkt, check): one Gauss-Newton step of eq 34 from U0 within
+    the box lo <= U <= hi (eq 38).
+
+    (r, H, g) = `gn`(U0, P); dU solves min 0.5 dU'H dU + g'dU on lo - U0 <= dU <= hi - U0
+    with `qp`; U1 = clip(U0 + dU). `kkt` is the step's KKT residual in N m: the largest
+    distance of each dU_i from its coordinate's optimum given the others, projected on its
+    bounds (max |dU - clip(dU - (H dU + g) / diag H)|; zero at the QP's optimum). `check`
+    sums r, H, g and dU: not finite when any of them is not."""
+    n = gn.nnz_in(0)
+    u0 = ca.MX.sym("u0", n)
+    p = ca.MX.sym("p", gn.nnz_in(1))
+    lo, hi = ca.MX.sym("lo"), ca.MX.sym("hi")
+    r, h, g = gn(u0, p)
+    h = h + _H_REG * ca.DM.eye(n)  # keeps the QP strictly convex
+    lbx, ubx = lo - u0, hi - u0
+    du = qp(h=h, g=g, lbx=lbx, ubx=ubx)["x"]
+    grad = ca.mtimes(h, du) + g
+    kkt = ca.mmax(ca.fabs(du - ca.fmin(ca.fmax(du - grad / ca.diag(h), lbx), ubx)))
+    check = ca.sum1(r) + ca.sum1(ca.vec(h)) + ca.sum1(g) + ca.sum1(du)
+    u1 = ca.fmin(ca.fmax(u0 + du, lo), hi)
+    return ca.Function("quadgw_nmpc_rti", [u0, p, lo, hi], [u1, kkt, check])
 
 
 def qp_options(name: str, n: int) -> dict[str, Any]:
@@ -161,14 +189,11 @@ class RtiController:
         self.ocp, gn, res = _build(self.settings, self.params, ocp)
         o, s = self.ocp, self.settings
         n = o.grid.n_controls
-        self._gn = _Buffered(gn)
         self._res = _Buffered(res)
         qp = ca.conic("quadgw_nmpc_qp", s.qp_solver,
                       {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity(0, n)},
                       qp_options(s.qp_solver, n))
-        self._qp = _Buffered(qp)
-        self._qp_step: Callable[[FloatArray, FloatArray, FloatArray, FloatArray],
-                                tuple[FloatArray, bool]] = self._solve_qp
+        self._rti = _Buffered(rti_step_function(gn, qp))
         self._delay = s.delay(self.params)
         self._delay_h = o.grid.delay_intervals(self._delay)
         self._lag = float(getattr(self.params, "motor_lag", 1.0))
@@ -292,7 +317,10 @@ class RtiController:
             self._pack(p, x0, preview, pending, torque_request, prev_correction)
         except _Failure as exc:
             raise ValueError(str(exc)) from None
-        self._res.args[0][:] = np.asarray(sequence, dtype=np.float64)
+        return self._cost_at(np.asarray(sequence, dtype=np.float64), p)
+
+    def _cost_at(self, sequence: FloatArray, p: FloatArray) -> float:
+        self._res.args[0][:] = sequence
         self._res.args[1][:] = p
         self._res.eval()
         return 0.5 * float(self._res.res[0] @ self._res.res[0])
@@ -313,19 +341,13 @@ class RtiController:
         """Box on every correction for this request (eq 38 and +-corr_max)."""
         return correction_bounds(torque_request, self.settings, self.params)
 
-    def _solve_qp(self, h: FloatArray, g: FloatArray, lb: FloatArray, ub: FloatArray,
-                  ) -> tuple[FloatArray, bool]:
-        qp = self._qp
-        if self.settings.qp_solver in _NO_BUFFER:
-            n = len(g)
-            sol = qp.fn.call({"h": h.reshape(n, n), "g": g, "lbx": lb, "ubx": ub})
-            return np.array(sol["x"]).ravel(), bool(qp.fn.stats().get("success", False))
-        qp.args[0][:] = h
-        qp.args[1][:] = g
-        qp.args[5][:] = lb
-        qp.args[6][:] = ub
-        qp.eval()
-        return qp.res[0], qp.success()
+    def _iterate(self, u: FloatArray) -> tuple[FloatArray, float, float]:
+        """One Gauss-Newton step from `u` (`rti_step_function`; the parameters and the
+        box are already in its buffer): (new sequence, KKT residual, check sum)."""
+        rti = self._rti
+        rti.args[0][:] = u
+        rti.eval()
+        return rti.res[0], float(rti.res[1][0]), float(rti.res[2][0])
 
     # The real-time iteration -----------------------------------------------------------
     def solve(self, x0: ArrayLike, preview: ArrayLike, pending: ArrayLike,
@@ -335,30 +357,19 @@ class RtiController:
         t0 = time.perf_counter()
         done = 0
         try:
-            gn = self._gn
-            self._pack(gn.args[1], x0, preview, pending, torque_request, prev_correction,
-                       speed_offset)
+            rti = self._rti
+            p = rti.args[1]
+            self._pack(p, x0, preview, pending, torque_request, prev_correction, speed_offset)
             lo, hi = self.bounds(float(torque_request))
+            rti.args[2][0], rti.args[3][0] = lo, hi
             u = _clip(self._u[self._shift], lo, hi)
             for _ in range(self.settings.iterations):
-                gn.args[0][:] = u
-                gn.eval()
-                gn.res[1][:: len(u) + 1] += _H_REG  # keeps the QP strictly convex
-                if not (math.isfinite(gn.res[1].sum()) and math.isfinite(gn.res[2].sum())):
-                    raise _Failure("nan_output", "non-finite Gauss-Newton matrices")
-                du, success = self._qp_step(gn.res[1], gn.res[2], lo - u, hi - u)
-                if not success:
-                    raise _Failure("qp_failure")
-                if not math.isfinite(du.sum()):
-                    raise _Failure("nan_output", "non-finite QP step")
-                u = _clip(u + du, lo, hi)
+                u, kkt, check = self._iterate(u)
+                if not (math.isfinite(check) and math.isfinite(u.sum())):
+                    raise _Failure("nan_output", "non-finite Gauss-Newton step")
+                if not kkt <= QP_TOL_NM:
+                    raise _Failure("qp_failure", f"KKT residual {kkt:.3g} N m")
                 done += 1
-            self._res.args[0][:] = u
-            self._res.args[1][:] = gn.args[1]
-            self._res.eval()
-            cost = 0.5 * float(self._res.res[0] @ self._res.res[0])
-            if not np.isfinite(cost):
-                raise _Failure("nan_output", "non-finite cost")
             elapsed = (time.perf_counter() - t0) * 1e3
             if elapsed > self._budget_ms:
                 raise _Failure("budget", f"{elapsed:.3f} ms > {self._budget_ms} ms")
@@ -370,7 +381,13 @@ class RtiController:
         seq = u.copy()
         seq.flags.writeable = False
         return SolveResult(float(seq[0]), seq, True, "ok", done,
-                           (time.perf_counter() - t0) * 1e3, cost)
+                           (time.perf_counter() - t0) * 1e3, p.copy())
+
+    def solution_cost(self, result: SolveResult) -> float:
+        """J of eq 34 at a solve's returned sequence (nan for a failed solve)."""
+        if result.params is None:
+            return float("nan")
+        return self._cost_at(result.sequence, result.params)
 
     def _fail(self, reason: str, detail: str, done: int, t0: float) -> SolveResult:
         self.reset()
@@ -385,4 +402,4 @@ class RtiController:
         seq = np.zeros(self.n_controls)
         seq.flags.writeable = False
         return SolveResult(0.0, seq, False, reason, done, (time.perf_counter() - t0) * 1e3,
-                           float("nan"))
+                           None)

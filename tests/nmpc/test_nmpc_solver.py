@@ -6,6 +6,7 @@ import dataclasses
 import logging
 import time
 
+import casadi as ca
 import numpy as np
 import pytest
 from nmpc_cases import SPEED, TORQUE, balance_torque, bump_preview, steady_case
@@ -41,7 +42,7 @@ def test_flat_road_gives_no_correction(ctrl: RtiController) -> None:
     t_bal = balance_torque(SPEED, ctrl.params)
     ctrl.reset()
     res = ctrl.solve(*steady_case(ctrl, torque=t_bal), 0.0)
-    assert np.abs(res.sequence).max() < 1e-3 and res.cost < 1e-10
+    assert np.abs(res.sequence).max() < 1e-3 and ctrl.solution_cost(res) < 1e-10
 
 
 @pytest.mark.parametrize("rear", [False, True])
@@ -73,8 +74,9 @@ def test_rti_iterates_converge_to_ipopt(ctrl: RtiController, ref: ReferenceSolve
         rti = variant(ctrl, iterations=iters)
         res = rti.solve(*case, 1.0)
         assert res.ok and res.iterations == iters
-        assert res.cost == pytest.approx(ctrl.cost(res.sequence, *case, 1.0))
-        assert (res.cost - j_ref) / j_ref < 1e-6
+        cost = rti.solution_cost(res)
+        assert cost == pytest.approx(ctrl.cost(res.sequence, *case, 1.0))
+        assert (cost - j_ref) / j_ref < 1e-6
         np.testing.assert_allclose(res.sequence, best.sequence, atol=1e-3)
 
 
@@ -171,17 +173,65 @@ def test_qp_error_and_exception(ctrl: RtiController, monkeypatch: pytest.MonkeyP
     c = variant(ctrl)
     case = steady_case(c, bump_preview(c, 0.2))
     n = c.n_controls
-    monkeypatch.setattr(c, "_qp_step", lambda *a: (np.zeros(n), False))
+    ok = c._iterate
+    # a step off the QP's optimum by more than the tolerance: refused
+    monkeypatch.setattr(c, "_iterate", lambda u: (ok(u)[0], 10 * solver_mod.QP_TOL_NM, 0.0))
     _fails(c.solve(*case, 0.0), "qp_failure")
-    monkeypatch.setattr(c, "_qp_step", lambda *a: (np.full(n, np.nan), True))
+    monkeypatch.setattr(c, "_iterate", lambda u: (ok(u)[0], float("nan"), 0.0))
+    _fails(c.solve(*case, 0.0), "qp_failure")
+    monkeypatch.setattr(c, "_iterate", lambda u: (ok(u)[0], 0.0, float("inf")))
+    _fails(c.solve(*case, 0.0), "nan_output")
+    monkeypatch.setattr(c, "_iterate", lambda u: (np.full(n, np.nan), 0.0, 0.0))
     _fails(c.solve(*case, 0.0), "nan_output")
 
-    def boom(*args: object) -> tuple[np.ndarray, bool]:
+    def boom(u: np.ndarray) -> tuple[np.ndarray, float, float]:
         raise RuntimeError("solver crashed")
 
-    monkeypatch.setattr(c, "_qp_step", boom)
+    monkeypatch.setattr(c, "_iterate", boom)
     _fails(c.solve(*case, 0.0), "exception")
-    assert c.failures == {"qp_failure": 1, "nan_output": 1, "exception": 1}
+    assert c.failures == {"qp_failure": 2, "nan_output": 2, "exception": 1}
+    assert np.isnan(c.solution_cost(c.solve(*case, 0.0)))  # a failed solve has no cost
+
+
+def _toy_gn(n: int) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    """A Gauss-Newton function of a linear residual r = A u + b (H = A'A, g = A'r)."""
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(n + 2, n)), rng.normal(size=n + 2)
+    u, p = ca.MX.sym("u", n), ca.MX.sym("p", 1)
+    r = ca.mtimes(a, u) + b + p
+    return (ca.Function("gn", [u, p], [r, ca.DM(a.T @ a), ca.mtimes(a.T, r)]), a.T @ a,
+            a.T @ b)
+
+
+def test_step_function_checks_the_qp() -> None:
+    """One step lands on the box QP's optimum with a KKT residual of about zero; a QP that
+    answers off its optimum gives a large residual, and a non-finite parameter a
+    non-finite check sum, whatever the QP plugin would report."""
+    n = 6
+    gn, h, g = _toy_gn(n)
+    qp = ca.conic("qp", "daqp", {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity(0, n)},
+                  solver_mod.qp_options("daqp", n))
+    u0, lo, hi = np.zeros(n), -0.3, 0.4
+    u1, kkt, check = (np.array(x).ravel() for x in
+                      solver_mod.rti_step_function(gn, qp)(u0, 0.0, lo, hi))
+    free = np.linalg.solve(h, -g)
+    assert np.any(free < lo) or np.any(free > hi)  # some bounds are active
+    assert float(kkt[0]) < 1e-12 and np.isfinite(check[0])
+    assert np.all(u1 >= lo) and np.all(u1 <= hi)
+    rng = np.random.default_rng(4)
+    for _ in range(50):  # no point of the box has a lower cost
+        v = rng.uniform(lo, hi, n)
+        assert 0.5 * v @ h @ v + g @ v >= 0.5 * u1 @ h @ u1 + g @ u1 - 1e-12
+
+    hs, gs, lbx, ubx = (ca.MX.sym(k, *shape) for k, shape in
+                        (("h", (n, n)), ("g", (n, 1)), ("lbx", (n, 1)), ("ubx", (n, 1))))
+    half = ca.Function("half", [hs, gs, lbx, ubx],
+                       [0.5 * qp(h=hs, g=gs, lbx=lbx, ubx=ubx)["x"]],
+                       ["h", "g", "lbx", "ubx"], ["x"])
+    _, kkt, _ = solver_mod.rti_step_function(gn, half)(u0, 0.0, lo, hi)
+    assert float(kkt) > 100 * solver_mod.QP_TOL_NM
+    _, _, check = solver_mod.rti_step_function(gn, qp)(u0, float("nan"), lo, hi)
+    assert not np.isfinite(float(check))
 
 
 def test_budget_overrun(ctrl: RtiController, monkeypatch: pytest.MonkeyPatch,
