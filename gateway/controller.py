@@ -85,8 +85,10 @@ class NmpcController:
         self.twist = TwistObserver(params, settings.loop_dt, twist_gain_rate, twist_gain)
 
     def state_from(self, est: Estimate, torque_request: float) -> np.ndarray:
-        """Full model state from the estimate (quasi-static where unmeasured)."""
-        x = steady_state(max(est.speed, 0.0), est.motor_torque, self.params)
+        """Full model state from the estimate (quasi-static where unmeasured; the static
+        twist only to start the drivetrain observer)."""
+        x = steady_state(max(est.speed, 0.0), est.motor_torque, self.params,
+                         twist=self.twist.state is None)
         x = with_suspension_travel(x, np.asarray(est.travel_m), np.asarray(est.travel_rate),
                                    self.params)
         x[IX_TM] = est.motor_torque

@@ -366,12 +366,15 @@ def _steady_solver(p: ModelParams) -> FloatArray:
     return np.column_stack([cols[0], cols[1] - cols[0], cols[2] - cols[0]])
 
 
-def steady_state(v: float, torque: float, params: ModelParams | None = None) -> FloatArray:
+def steady_state(v: float, torque: float, params: ModelParams | None = None,
+                 twist: bool = True) -> FloatArray:
     """State at speed `v` on a flat road with motor torque `torque` applied and commanded.
 
     The suspension and bushings sit at the static equilibrium under the steady forces
     (load transfer included), all rates are zero and every mass shares the acceleration
     ``reference_accel(torque, v)`` (zero when the torque balances the resistances).
+    With `twist` False the drivetrain's twist is left at zero (its bisection is the
+    function's main cost, and a caller with an observed twist does not need it).
     """
     p = params or ModelParams()
     q = _steady_solver(p) @ np.array([1.0, v * v, torque])
@@ -381,7 +384,7 @@ def steady_state(v: float, torque: float, params: ModelParams | None = None) -> 
     x[IX_DX] = q[2:6]
     x[IX_ZU] = q[6:10]
     x[IX_TM] = torque
-    if p.compliant:
+    if p.compliant and twist:
         x[IX_TW] = twist_for(float(q[10]), p)
     return x
 

@@ -24,8 +24,9 @@ ipopt solve in the same run.
 
 Failures never raise: a non-finite input or output, a QP step that is not optimal, an
 exception or a solve over `budget_ms` give correction 0 with ok False and a status naming
-the reason, reset the warm start, count the reason in `failures` and log one line per reason per 5 s on
-the "quadgw.nmpc" logger. The returned sequence is clipped to the box as a final guard.
+the reason, reset the warm start, count the reason in `failures` and log one line per
+reason per 5 s on the "quadgw.nmpc" logger. The returned sequence is clipped to the box
+as a final guard.
 """
 
 from __future__ import annotations

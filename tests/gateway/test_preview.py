@@ -42,3 +42,31 @@ def test_hold_last_value_beyond_map_and_fresh_arrays() -> None:
     q = ps.sample(station=10.0, speed=0.0)
     assert not np.shares_memory(p, q)
     np.testing.assert_allclose(q[:, 0], 0.001 * 11.0)  # standing still: no advance
+
+
+def _reference(ps: PreviewSampler, table: np.ndarray, station: float,
+               speed: float) -> np.ndarray:
+    """The interpolation spelled out: positions clipped to the map, then lerp per cell."""
+    x = (station + max(speed, 0.0) * ps.node_times)[:, None] + ps.offsets[None, :]
+    f = np.clip((x - ps.s0) / ps.ds, 0.0, table.shape[0] - 1.0)
+    i = np.minimum(f.astype(int), table.shape[0] - 2)
+    cols = np.arange(table.shape[1])
+    return table[i, cols] + (f - i) * (table[i + 1, cols] - table[i, cols])
+
+
+def test_sample_matches_the_spelled_out_interpolation_everywhere() -> None:
+    """Inside the map, across both of its ends and at its last cell, with retimed nodes."""
+    route = _route()
+    ps = PreviewSampler(route, _identity, a=1.0, b=0.7,  # type: ignore[arg-type]
+                        node_times=np.linspace(0, 0.35, 36))
+    table = ps._cells.real.reshape(-1, 8)
+    rng = np.random.default_rng(7)
+    cases = [(s, v) for s, v in zip(rng.uniform(-5.0, 105.0, 200), rng.uniform(-1.0, 40.0, 200),
+                                    strict=True)]
+    cases += [(0.7, 0.0), (99.0, 0.0), (100.0 - 1.0, 0.0), (-3.0, 30.0), (95.0, 30.0)]
+    for times in (np.linspace(0, 0.35, 36), np.r_[0.0, 0.0, np.linspace(0.01, 0.5, 30)]):
+        ps.node_times = times
+        assert ps.shape == (times.size, 8)
+        for station, speed in cases:
+            np.testing.assert_allclose(ps.sample(station, speed),
+                                       _reference(ps, table, station, speed), rtol=0, atol=1e-12)
