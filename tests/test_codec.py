@@ -165,12 +165,11 @@ def test_table_crc_matches_crccheck() -> None:
 _FAST = sorted(_CODEC._fast)
 
 
-def test_every_little_endian_message_is_precompiled(codec: Codec) -> None:
-    for msg in codec.db.messages:
-        little = all(s.byte_order == "little_endian" for s in msg.signals)
-        assert (msg.name in codec._fast) is little, msg.name
-    assert {"WheelSpeeds", "SuspensionTravel", "VCU_TorqueRequest", "INV_Feedback",
-            "GW_TorqueCorrection", "GW_Status"} <= set(_FAST)
+def test_every_message_is_precompiled(codec: Codec) -> None:
+    """Both byte orders: the GPS logger's frames are big-endian, the others little."""
+    assert set(_FAST) == {m.name for m in codec.db.messages}
+    assert {codec._fast[n].order for n in _FAST} == {"little", "big"}
+    assert codec._fast["VBOX_RTK_LAT"].order == "big"
 
 
 @pytest.mark.parametrize("name", _FAST)
@@ -214,5 +213,14 @@ def test_layouts_only_where_every_value_in_range_packs(tmp_path: Path) -> None:
         'BO_ 102 Motorola: 2 A\n SG_ M : 7|8@0+ (1,0) [0|255] "" A\n'
         'BO_ 103 Signed: 2 A\n SG_ S : 0|8@1- (0.5,0) [-64|63.5] "" A\n'
         'BO_ 104 Float: 4 A\n SG_ F : 0|32@1- (1,0) [-1|1] "" A\n'
+        'BO_ 105 Mixed: 2 A\n SG_ L : 0|4@1+ (1,0) [0|15] "" A\n'
+        ' SG_ B : 15|4@0+ (1,0) [0|15] "" A\n'
+        'BO_ 106 Wide_BE: 3 A\n SG_ X : 11|12@0- (1,0) [-2048|2047] "" A\n'
         'SIG_VALTYPE_ 104 F : 1;\n')
-    assert sorted(Codec(dbc)._fast) == ["Signed"]
+    codec = Codec(dbc)
+    assert sorted(codec._fast) == ["Motorola", "Signed", "Wide_BE"]
+    msg_def = codec.db.get_message_by_name("Wide_BE")  # a signal across byte boundaries
+    for x in (-2048, -1, 0, 1, 1234, 2047):
+        ref = msg_def.encode({"X": x}, strict=True)
+        assert bytes(codec._fast["Wide_BE"].encode({"X": float(x)}) or b"") == ref
+        assert codec._fast["Wide_BE"].decode(ref) == {"X": float(x)}

@@ -1,8 +1,9 @@
 """A thin layer over cantools: encode and decode by name, with the E2E and range checks.
 
-The frames whose signals are all little-endian integers (every frame but the GPS logger's)
-are packed and unpacked by `Layout`, precompiled from the DBC's layout at start-up: one
-integer, shifts and masks, cantools' own rounding; anything it does not take (a missing
+The frames whose signals are all integers of one byte order (every frame of the DBC: the
+GPS logger's are big-endian, the others little-endian) are packed and unpacked by
+`Layout`, precompiled from the DBC's layout at start-up: one integer, shifts and masks,
+cantools' own rounding; anything it does not take (a missing
 signal, a value out of range) goes through cantools, which raises as it always did.
 `Codec` is stateless apart from its transmit alive counters; `RxChecker` adds the
 receive-side counter supervision and the per-class bad-frame counts. Bad frames are
@@ -18,7 +19,7 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import cast
+from typing import Literal, cast
 
 import can
 import cantools.database
@@ -77,11 +78,24 @@ class BadFrame:
 _Sig = tuple[str, int, int, int, float, float]  # name, shift, mask, sign bit, scale, offset
 
 
+def _shift(sig: cantools.database.can.Signal, length: int) -> int:
+    """The signal's least significant bit in the payload read as one integer in the
+    signal's byte order (a big-endian signal's DBC start bit is its most significant)."""
+    if sig.byte_order == "little_endian":
+        return int(sig.start)
+    byte, bit = divmod(int(sig.start), 8)
+    return (length - 1 - byte) * 8 + bit - (sig.length - 1)
+
+
 class Layout:
-    """Pack / unpack of one message of little-endian integer signals, from the DBC layout."""
+    """Pack / unpack of one message of integer signals of one byte order, from the DBC
+    layout."""
 
     def __init__(self, msg_def: cantools.database.can.Message) -> None:
         self.length = msg_def.length
+        self.order: Literal["little", "big"] = (
+            "big" if msg_def.signals and msg_def.signals[0].byte_order == "big_endian"
+            else "little")
         self.names = frozenset(s.name for s in msg_def.signals)
         self.sigs: list[_Sig] = []
         self.bounds: list[tuple[str, float, float, object]] = []
@@ -89,18 +103,21 @@ class Layout:
             conv = sig.conversion
             mask = (1 << sig.length) - 1
             sign = 1 << (sig.length - 1) if sig.is_signed else 0
-            self.sigs.append((sig.name, sig.start, mask, sign, conv.scale, conv.offset))
+            self.sigs.append((sig.name, _shift(sig, self.length), mask, sign, conv.scale,
+                              conv.offset))
             tol = abs(conv.scale) * 1e-6  # cantools' own range tolerance on encode
             self.bounds.append((sig.name, cast(float, sig.minimum) - tol,
                                 cast(float, sig.maximum) + tol, conv.numeric_scaled_to_raw))
 
     @staticmethod
     def fits(msg_def: cantools.database.can.Message) -> bool:
-        """True when every signal is a little-endian integer whose whole range fits its
-        bits (so a value that passes the range check always packs)."""
+        """True when every signal is an integer of the message's one byte order whose
+        whole range fits its bits (so a value that passes the range check always packs)."""
+        orders = {sig.byte_order for sig in msg_def.signals}
+        if len(orders) > 1:
+            return False
         for sig in msg_def.signals:
-            if (sig.byte_order != "little_endian" or sig.is_float
-                    or sig.minimum is None or sig.maximum is None):
+            if sig.is_float or sig.minimum is None or sig.maximum is None:
                 return False
             lo = -(1 << (sig.length - 1)) if sig.is_signed else 0
             hi = (1 << (sig.length - 1)) - 1 if sig.is_signed else (1 << sig.length) - 1
@@ -113,7 +130,7 @@ class Layout:
 
     def decode(self, data: bytes) -> dict[str, float]:
         """Physical values by signal name (raw * scale + offset, as cantools computes it)."""
-        word = int.from_bytes(data, "little")
+        word = int.from_bytes(data, self.order)
         out = {}
         for name, shift, mask, sign, scale, offset in self.sigs:
             raw = (word >> shift) & mask
@@ -133,7 +150,7 @@ class Layout:
             if not lo <= v <= hi:
                 return None
             word |= (cast(int, to_raw(v)) & mask) << shift  # type: ignore[operator]
-        return bytearray(word.to_bytes(self.length, "little"))
+        return bytearray(word.to_bytes(self.length, self.order))
 
 
 class Codec:
