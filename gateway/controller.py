@@ -19,14 +19,12 @@ import numpy as np
 from gateway.core import ControlOutput
 from gateway.estimator import Estimate
 from nmpc.model import (
-    IX_TM,
     IX_TW,
     IX_TW_DOT,
     ModelParams,
+    StateBuilder,
     advance_twist,
     reference_accel,
-    steady_state,
-    with_suspension_travel,
 )
 from nmpc.ocp import NmpcSettings
 from nmpc.solver import RtiController
@@ -83,15 +81,13 @@ class NmpcController:
         self.node_times = np.asarray(self.solver.preview_times(), dtype=float)
         self._pending: deque[float] = deque(maxlen=self.solver.n_pending)
         self.twist = TwistObserver(params, settings.loop_dt, twist_gain_rate, twist_gain)
+        self._states = StateBuilder(params)
 
     def state_from(self, est: Estimate, torque_request: float) -> np.ndarray:
         """Full model state from the estimate (quasi-static where unmeasured; the static
         twist only to start the drivetrain observer)."""
-        x = steady_state(max(est.speed, 0.0), est.motor_torque, self.params,
-                         twist=self.twist.state is None)
-        x = with_suspension_travel(x, np.asarray(est.travel_m), np.asarray(est.travel_rate),
-                                   self.params)
-        x[IX_TM] = est.motor_torque
+        x = self._states.state(max(est.speed, 0.0), est.motor_torque, est.travel_m,
+                               est.travel_rate, twist=self.twist.state is None)
         if self.params.compliant:
             x[IX_TW], x[IX_TW_DOT] = self.twist.update(est, float(x[IX_TW]))
         return x

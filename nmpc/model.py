@@ -45,7 +45,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from gateway.common.schema import rng
 
@@ -366,15 +366,12 @@ def _steady_solver(p: ModelParams) -> FloatArray:
     return np.column_stack([cols[0], cols[1] - cols[0], cols[2] - cols[0]])
 
 
-def steady_state(v: float, torque: float, params: ModelParams | None = None,
-                 twist: bool = True) -> FloatArray:
+def steady_state(v: float, torque: float, params: ModelParams | None = None) -> FloatArray:
     """State at speed `v` on a flat road with motor torque `torque` applied and commanded.
 
     The suspension and bushings sit at the static equilibrium under the steady forces
     (load transfer included), all rates are zero and every mass shares the acceleration
     ``reference_accel(torque, v)`` (zero when the torque balances the resistances).
-    With `twist` False the drivetrain's twist is left at zero (its bisection is the
-    function's main cost, and a caller with an observed twist does not need it).
     """
     p = params or ModelParams()
     q = _steady_solver(p) @ np.array([1.0, v * v, torque])
@@ -384,7 +381,7 @@ def steady_state(v: float, torque: float, params: ModelParams | None = None,
     x[IX_DX] = q[2:6]
     x[IX_ZU] = q[6:10]
     x[IX_TM] = torque
-    if p.compliant and twist:
+    if p.compliant:
         x[IX_TW] = twist_for(float(q[10]), p)
     return x
 
@@ -453,3 +450,31 @@ def with_suspension_travel(x: FloatArray, travel: FloatArray,
         out[IX_ZU_DOT] = (out[IX_ZB_DOT] - pos * out[IX_PITCH_DOT]
                           + np.asarray(travel_rate, dtype=np.float64))
     return out
+
+
+class StateBuilder:
+    """The prediction model's state from what the bus measures, each cycle:
+    ``with_suspension_travel(steady_state(v, torque, p, twist), travel, travel_rate, p)``
+    with the model's constants looked up once (the cached lookups hash the whole
+    parameter set on every call)."""
+
+    def __init__(self, params: ModelParams) -> None:
+        self.p = params
+        self._solver = _steady_solver(params)
+        self._pos = _corner_table(params)["x"]
+
+    def state(self, v: float, torque: float, travel: ArrayLike, travel_rate: ArrayLike,
+              twist: bool = True) -> FloatArray:
+        """Steady state at speed `v` and motor torque `torque`, hubs at the measured
+        suspension travel and rates (the body's rates are zero at steady state)."""
+        q = self._solver @ np.array([1.0, v * v, torque])
+        x = np.zeros(N_STATES)
+        x[IX_V] = v
+        x[IX_ZB], x[IX_PITCH] = q[0], q[1]
+        x[IX_DX] = q[2:6]
+        x[IX_ZU] = x[IX_ZB] - self._pos * x[IX_PITCH] + np.asarray(travel, dtype=np.float64)
+        x[IX_ZU_DOT] = travel_rate
+        x[IX_TM] = torque
+        if self.p.compliant and twist:
+            x[IX_TW] = twist_for(float(q[10]), self.p)
+        return x

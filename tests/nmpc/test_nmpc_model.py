@@ -110,3 +110,21 @@ def test_motor_lag_and_drive() -> None:
 def test_params_validated(bad: dict[str, float]) -> None:
     with pytest.raises(ValueError):
         ModelParams(**bad)
+
+
+@pytest.mark.parametrize("params", [ModelParams(), ModelParams(halfshaft_stiffness=3500.0)],
+                         ids=["rigid", "compliant"])
+def test_state_builder_equals_steady_state_with_travel(params: ModelParams) -> None:
+    """The loop's state build is the composition it replaces, to the last bit."""
+    build = m.StateBuilder(params)
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        v, torque = rng.uniform(0.0, 20.0), rng.uniform(-40.0, 60.0)
+        travel, rate = rng.normal(0.0, 0.01, 4), rng.normal(0.0, 0.1, 4)
+        ref = m.with_suspension_travel(steady_state(v, torque, params), travel, rate, params)
+        np.testing.assert_array_equal(build.state(v, torque, tuple(travel), tuple(rate)), ref)
+        no_twist = build.state(v, torque, travel, rate, twist=False)
+        if params.compliant:
+            assert no_twist[m.IX_TW] == 0.0 and ref[m.IX_TW] != 0.0
+            no_twist[m.IX_TW] = ref[m.IX_TW]
+        np.testing.assert_array_equal(no_twist, ref)
