@@ -85,10 +85,13 @@ def time_scaled(cfg: GatewayConfig) -> GatewayConfig:
 
 @dataclass(frozen=True)
 class CycleTiming:
-    """What an observer of the loop (a benchmark) is told after each cycle (scaled s)."""
+    """What an observer of the loop (a benchmark) is told after each cycle (scaled s):
+    `sent` when its torque-correction frame (the cycle's first) was sent, `done` when all
+    of its frames were."""
 
     deadline: float
     woke: float
+    sent: float
     done: float
     stats: RateStats
 
@@ -195,13 +198,17 @@ class Daemon:
                     if self._tx_failed:
                         extra |= FaultBit.TX
                         self._tx_failed = False
-                    for msg in self.core.cycle(self.clock.now(), extra):
+                    frames = self.core.cycle(self.clock.now(), extra)
+                    self.send(frames[0])  # the torque correction, then the others
+                    sent = self.clock.now()
+                    for msg in frames[1:]:
                         self.send(msg)
                     self._watch_drops()
                     if self.cfg.loop.phase_align:
                         self._follow_phase(rate, deadline)
                     if self.on_cycle is not None:
-                        self.on_cycle(CycleTiming(deadline, woke, self.clock.now(), rate.stats))
+                        self.on_cycle(CycleTiming(deadline, woke, sent, self.clock.now(),
+                                                  rate.stats))
                     if watchdog_every and time.monotonic() - last_ping >= watchdog_every:
                         notify.watchdog()
                         last_ping = time.monotonic()

@@ -8,16 +8,16 @@ run only): a kernel socket with a receive timestamp on each frame, as SocketCAN 
 that bus cannot be opened the plant runs as a thread on a virtual bus instead (`plant`:
 `thread` in the JSON), which shares the interpreter and so measures more than the daemon.
 
-Latency: from the receive stamp of the last input frame a cycle used to the end of its
-cycle (its torque frame sent). On the same bus, in the same run, the bare echo (a listener
-answering each wheel-speed frame with one frame) measures the floor Python and the bus
-set from the same stamp (`ratio_p99`: gateway p99 over echo p99). A cycle with no
-wheel-speed frame sent in the period before it (the plant resets between laps) had no new
-input to answer: it is counted in `stale_cycles`, not in `latency`. `cycle` is the part
-the gateway's own cycle takes (from its wake to its frames sent): what is left of
-`latency` is the wait for the receive thread and the wake. `--hog N` runs N
-CPU-bound processes throughout and measures the daemon with its real-time settings on
-(`latency`) and off (`latency_no_rt`).
+Latency: from the receive stamp of the last input frame a cycle used to its torque
+frame sent (the cycle's first frame; a status frame follows every tenth cycle). On the
+same bus, in the same run, the bare echo (a listener answering each wheel-speed frame
+with one frame) measures the floor Python and the bus set from the same stamp
+(`ratio_p99`: gateway p99 over echo p99). A cycle with no wheel-speed frame sent in the
+period before it (the plant resets between laps) had no new input to answer: it is
+counted in `stale_cycles`, not in `latency`. `cycle` is the part the gateway's own cycle
+takes (from its wake to its torque frame sent): what is left of `latency` is the wait for
+the receive thread and the wake. `--hog N` runs N CPU-bound processes throughout and
+measures the daemon with its real-time settings on (`latency`) and off (`latency_no_rt`).
 """
 
 from __future__ import annotations
@@ -202,9 +202,9 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str
             rx = [s.rx_time for n in INPUTS if (s := store.get(n)) is not None]
             if len(rx) == len(INPUTS) and t.done > 1.0:
                 cycles.append((time.time() - (t.done - t.deadline),
-                               1e3 * (t.done - max(rx))))
+                               1e3 * (t.sent - max(rx))))
                 lateness.append(1e3 * max(t.woke - t.deadline, 0.0))
-                cycle_ms.append(1e3 * (t.done - t.woke))
+                cycle_ms.append(1e3 * (t.sent - t.woke))
                 if not granted:
                     granted.update(_granted(gw_bus, echo.tid))
             last[:] = [t]
