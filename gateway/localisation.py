@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from gateway.common.route import RouteMap
+from gateway.common.route import RouteMap, fix_to_enu
 from gateway.config import RouteConfig
 
 # A fix is searched for this far along the route around the dead-reckoned station (it is
@@ -91,8 +91,12 @@ class Localiser:
         if fix.solution_type < cfg.min_solution_type or fix.satellites < cfg.min_satellites:
             self._reject(f"fix quality {fix.solution_type}/{fix.satellites} sats")
             return
-        east, north = route.from_latlon_min(fix.lat_min, fix.lon_min)
-        s_fix, lateral = route.project(float(east), float(north), self.station, NEAR_WINDOW_M)
+        east, north = fix_to_enu(fix.lat_min, fix.lon_min, route.base_lat_deg,
+                                 route.base_lon_deg)
+        if self.station is None:
+            s_fix, lateral = route.project(east, north)
+        else:
+            s_fix, lateral = route.project_near(east, north, self.station, NEAR_WINDOW_M)
         if abs(lateral) > cfg.max_lateral_m and self.station is not None:
             # lost (the vehicle moved far from the dead-reckoned station, e.g. a lap
             # restart): search the whole route, re-acquire below through the innovation

@@ -19,10 +19,12 @@ Latitude and longitude are exchanged in minutes, the unit of the VBOX CAN frames
 
 from __future__ import annotations
 
+import bisect
 import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -178,6 +180,49 @@ class RouteMap:
         de, dn = self.east[i + 1] - self.east[i], self.north[i + 1] - self.north[i]
         return math.degrees(math.atan2(de, dn)) % 360.0
 
+    def project_near(self, east: float, north: float, near_station: float,
+                     window_m: float) -> tuple[float, float]:
+        """`project(east, north, near_station, window_m)` by a descent in floats: from the
+        segment at `near_station`, to the neighbouring segment while its nearest point is
+        nearer, on to a segment whose neighbours are not nearer. When that segment is at
+        the window's edge the windowed search answers (it then searches the whole route).
+        Equal to it wherever the nearest point within the window is the only local one (a
+        point closer to the route than its radius of curvature)."""
+        st, e, n = self._lists()
+        last = len(st) - 1
+        lo = min(max(bisect.bisect_left(st, near_station - window_m) - 1, 0), last - 1)
+        hi = max(min(bisect.bisect_left(st, near_station + window_m) + 1, last), lo + 1)
+
+        def nearest(k: int) -> tuple[float, float]:
+            e0, n0 = e[k], n[k]
+            de, dn = e[k + 1] - e0, n[k + 1] - n0
+            t = ((east - e0) * de + (north - n0) * dn) / (de * de + dn * dn)
+            t = min(max(t, 0.0), 1.0)
+            return (east - (e0 + t * de)) ** 2 + (north - (n0 + t * dn)) ** 2, t
+
+        i = min(max(bisect.bisect_right(st, near_station) - 1, lo), hi - 1)
+        d2, t = nearest(i)
+        while i + 1 < hi and (ahead := nearest(i + 1))[0] < d2:
+            i, (d2, t) = i + 1, ahead
+        while i > lo and (behind := nearest(i - 1))[0] <= d2:  # ties: the first, as argmin
+            i, (d2, t) = i - 1, behind
+        if (i == lo and lo > 0) or (i == hi - 1 and hi < last):
+            return self.project(east, north, near_station, window_m)
+        e0, n0 = e[i], n[i]
+        de, dn = e[i + 1] - e0, n[i + 1] - n0
+        station = st[i] + t * (st[i + 1] - st[i])
+        cross = de * (north - n0) - dn * (east - e0)
+        lateral = math.copysign(math.sqrt(d2), cross) if d2 > 0 else 0.0
+        return station, lateral
+
+    def _lists(self) -> tuple[list[float], list[float], list[float]]:
+        """Station, east and north as lists of floats (built once: scalar access)."""
+        cached = self.__dict__.get("_as_lists")
+        if cached is None:
+            cached = (self.station.tolist(), self.east.tolist(), self.north.tolist())
+            object.__setattr__(self, "_as_lists", cached)
+        return cast(tuple[list[float], list[float], list[float]], cached)
+
     def project(self, east: float, north: float, near_station: float | None = None,
                 window_m: float = 50.0) -> tuple[float, float]:
         """Station of the nearest polyline point and signed lateral offset (left positive).
@@ -254,6 +299,19 @@ def _frame(base_lat_deg: float, base_lon_deg: float) -> tuple[
     n = WGS84_A / math.sqrt(1.0 - WGS84_E2 * sl * sl)
     origin = (n * cl * co, n * cl * so, n * (1.0 - WGS84_E2) * sl)
     return origin, (-so, co, 0.0), (-sl * co, -sl * so, cl), (cl * co, cl * so, sl)
+
+
+def fix_to_enu(lat_min: float, lon_min: float, base_lat_deg: float,
+               base_lon_deg: float) -> tuple[float, float]:
+    """`latlon_min_to_enu` of one point, in floats (a fix each cycle: numpy's per-call
+    cost is most of the work for one point)."""
+    lat, lon = math.radians(lat_min / 60.0), math.radians(lon_min / 60.0)
+    sl, cl = math.sin(lat), math.cos(lat)
+    n = WGS84_A / math.sqrt(1.0 - WGS84_E2 * sl * sl)
+    x, y, z = n * cl * math.cos(lon), n * cl * math.sin(lon), n * (1.0 - WGS84_E2) * sl
+    (x0, y0, z0), e, nv, _ = _frame(float(base_lat_deg), float(base_lon_deg))
+    dx, dy, dz = x - x0, y - y0, z - z0
+    return dx * e[0] + dy * e[1] + dz * e[2], dx * nv[0] + dy * nv[1] + dz * nv[2]
 
 
 def latlon_min_to_enu(lat_min: ArrayLike, lon_min: ArrayLike, base_lat_deg: float,

@@ -138,3 +138,44 @@ def test_route_methods_wrap_the_geodesy() -> None:
     # one minute of latitude is about a nautical mile
     lat1, _ = r.to_latlon_min(0.0, 1852.0)
     assert float(lat1) - BASE[0] * 60.0 == pytest.approx(1.0, rel=0.01)
+
+
+def _routes() -> dict[str, RouteMap]:
+    """Straight, a 20 m radius arc, an S of two 30 m arcs; 0.02-0.5 m spacing."""
+    out = {"straight": straight_route(80.0, 0.02, 30.0, 51.0, -0.5)}
+    for name, radius, spacing in (("arc", 20.0, 0.05), ("s", 30.0, 0.5)):
+        s = np.arange(0.0, 60.0 + 1e-9, spacing)
+        sign = np.where(s < 30.0, 1.0, -1.0) if name == "s" else np.ones_like(s)
+        heading = np.cumsum(np.r_[0.0, sign[:-1] * np.diff(s) / radius])
+        east = np.cumsum(np.r_[0.0, np.sin(heading[:-1]) * np.diff(s)])
+        north = np.cumsum(np.r_[0.0, np.cos(heading[:-1]) * np.diff(s)])
+        z = np.zeros_like(s)
+        out[name] = RouteMap(s, east, north, z, z, 51.0, -0.5)
+    return out
+
+
+@pytest.mark.parametrize("name", ["straight", "arc", "s"])
+def test_project_near_equals_the_windowed_search(name: str) -> None:
+    """The walk from the dead-reckoned station finds what the windowed search finds, up
+    to 3 m off the route, for dead-reckoned stations up to 7 m off (past the 5 m window:
+    the search answers) and for points before the start and beyond the end."""
+    route = _routes()[name]
+    rng = np.random.default_rng(11)
+    end = float(route.station[-1])
+    for _ in range(400):
+        s_true = rng.uniform(-3.0, end + 3.0)
+        e, n = route.position(min(max(s_true, 0.0), end))
+        e, n = float(e) + rng.uniform(-3.0, 3.0), float(n) + rng.uniform(-3.0, 3.0)
+        near = s_true + rng.uniform(-7.0, 7.0)
+        got = route.project_near(e, n, near, 5.0)
+        ref = route.project(e, n, near, 5.0)
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
+
+
+def test_fix_to_enu_equals_the_array_form() -> None:
+    rng = np.random.default_rng(2)
+    lat, lon = 51.0 * 60 + rng.uniform(-2.0, 2.0, 50), -0.5 * 60 + rng.uniform(-2.0, 2.0, 50)
+    ea, na = rt.latlon_min_to_enu(lat, lon, 51.0, -0.5)
+    for i in range(lat.size):
+        e, n = rt.fix_to_enu(float(lat[i]), float(lon[i]), 51.0, -0.5)
+        assert abs(e - ea[i]) < 1e-9 and abs(n - na[i]) < 1e-9
