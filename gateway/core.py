@@ -227,9 +227,8 @@ class GatewayCore:
 
     def _input_faults(self, now: float) -> FaultBit:
         faults = FaultBit.NONE
-        for name, bit in NEEDED.items():
-            if not self.store.fresh(name, now):
-                faults |= bit
+        for name in self.store.stale(NEEDED, now):
+            faults |= NEEDED[name]
         for name, kind in self.store.take_bad().items():
             if name in NEEDED:
                 faults |= FaultBit.E2E if kind in _E2E_KINDS else FaultBit.BAD_FRAME

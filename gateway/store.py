@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import can
@@ -44,6 +44,7 @@ class LatestValueStore:
         self._latest: dict[str, Sample] = {}
         self._bad: dict[str, FrameError] = {}
         self._seq: dict[str, int] = {}
+        self._timeout = {spec.name: spec.timeout_s for spec in checker.codec.table}
 
     def put(self, msg: can.Message, now: float, waited: float = 0.0) -> Decoded | BadFrame:
         """Check `msg`, read at `now` after `waited` in the receive queue, and store it as
@@ -71,8 +72,14 @@ class LatestValueStore:
     def fresh(self, name: str, now: float) -> bool:
         """True when a good frame of `name` arrived within its table timeout."""
         sample = self.get(name)
-        timeout = self.checker.spec(name).timeout_s
-        return sample is not None and now - sample.rx_time <= timeout
+        return sample is not None and now - sample.rx_time <= self._timeout[name]
+
+    def stale(self, names: Iterable[str], now: float) -> list[str]:
+        """The messages among `names` that are not `fresh` at `now` (one lock for all)."""
+        with self._lock:
+            latest, timeout = self._latest, self._timeout
+            return [n for n in names if (sample := latest.get(n)) is None
+                    or not now - sample.rx_time <= timeout[n]]
 
     def take_bad(self) -> dict[str, FrameError]:
         """Messages with a bad frame since the previous call (and clear the flags)."""

@@ -140,3 +140,17 @@ def test_listener_survives_errors(monkeypatch: pytest.MonkeyPatch,
     assert [(r.name, r.levelno, r.getMessage()) for r in caplog.records] == [
         ("quadgw.rx", logging.WARNING, 'receive error error="disk full" count=1'),
         ("quadgw.rx", logging.WARNING, 'bus receive error error="link down" count=3')]
+
+
+def test_stale_is_fresh_for_many_at_once() -> None:
+    """`stale(names, now)` lists exactly the names `fresh` refuses, at the boundary too."""
+    store = _store()
+    names = [WS, "SuspensionTravel", "VCU_TorqueRequest"]
+    assert store.stale(names, 0.0) == names  # nothing received yet
+    store.put(frame(WS), 0.0)
+    store.put(frame("SuspensionTravel"), 0.004)
+    for now in (0.0, TIMEOUT, TIMEOUT + 1e-9, 0.004 + TIMEOUT, 0.004 + TIMEOUT + 1e-9, 1.0):
+        assert store.stale(names, now) == [n for n in names if not store.fresh(n, now)]
+    assert store.stale(names, TIMEOUT) == ["VCU_TorqueRequest"]
+    assert store.stale(names, TIMEOUT + 1e-9) == [WS, "VCU_TorqueRequest"]
+    assert store.stale([], 0.0) == []
