@@ -99,12 +99,16 @@ class Layout:
         self.names = frozenset(s.name for s in msg_def.signals)
         self.sigs: list[_Sig] = []
         self.bounds: list[tuple[str, float, float, object]] = []
+        # the receive side's range check: the DBC's [minimum, maximum], 1e-9 either side
+        self.limits: list[tuple[float, float]] = []
         for sig in msg_def.signals:
             conv = sig.conversion
             mask = (1 << sig.length) - 1
             sign = 1 << (sig.length - 1) if sig.is_signed else 0
             self.sigs.append((sig.name, _shift(sig, self.length), mask, sign, conv.scale,
                               conv.offset))
+            self.limits.append((-math.inf if sig.minimum is None else sig.minimum - 1e-9,
+                                math.inf if sig.maximum is None else sig.maximum + 1e-9))
             tol = abs(conv.scale) * 1e-6  # cantools' own range tolerance on encode
             self.bounds.append((sig.name, cast(float, sig.minimum) - tol,
                                 cast(float, sig.maximum) + tol, conv.numeric_scaled_to_raw))
@@ -139,6 +143,21 @@ class Layout:
             out[name] = float(raw * scale + offset)
         return out
 
+    def decode_checked(self, data: bytes) -> tuple[dict[str, float], str | None]:
+        """`decode` with the range check in the same pass: the values, and the name of the
+        first signal outside its DBC range (None when all are inside)."""
+        word = int.from_bytes(data, self.order)
+        out = {}
+        for (name, shift, mask, sign, scale, offset), (lo, hi) in zip(self.sigs, self.limits,
+                                                                      strict=True):
+            raw = (word >> shift) & mask
+            if raw & sign:
+                raw -= mask + 1
+            out[name] = v = float(raw * scale + offset)
+            if not lo <= v <= hi:
+                return out, name
+        return out, None
+
     def encode(self, values: Mapping[str, float]) -> bytearray | None:
         """The payload, or None when `values` is not exactly the signals, all in range."""
         if values.keys() != self.names:
@@ -165,6 +184,7 @@ class Codec:
         self._ranges = {m.name: [(s.name, -math.inf if s.minimum is None else s.minimum,
                                   math.inf if s.maximum is None else s.maximum)
                                  for s in m.signals] for m in self.db.messages}
+        self._range_of = {m: {n: (lo, hi) for n, lo, hi in r} for m, r in self._ranges.items()}
         self._tx_counter: dict[str, int] = {}
 
     def encode(self, name: str, values: Mapping[str, float], timestamp: float = 0.0,
@@ -218,17 +238,23 @@ class Codec:
                 return BadFrame(FrameError.BAD_CRC, fid, spec.name, detail, now), None
         fast = self._fast.get(spec.name)
         if fast is not None:
-            vals = fast.decode(data)
+            vals, bad = fast.decode_checked(data)
         else:
             vals = {k: float(v) for k, v in cast(dict[str, float], self._defs[spec.name].decode(
                 data, decode_choices=False, scaling=True)).items()}
-        for sig_name, lo, hi in self._ranges[spec.name]:
-            v = vals[sig_name]
-            if not lo - 1e-9 <= v <= hi + 1e-9:
-                detail = f"{sig_name}={v:g} outside [{lo:g}, {hi:g}]"
-                return BadFrame(FrameError.OUT_OF_RANGE, fid, spec.name, detail, now), None
+            bad = next((n for n, lo, hi in self._ranges[spec.name]
+                        if not lo - 1e-9 <= vals[n] <= hi + 1e-9), None)
+        if bad is not None:
+            lo, hi = self._range_of[spec.name][bad]
+            detail = f"{bad}={vals[bad]:g} outside [{lo:g}, {hi:g}]"
+            return BadFrame(FrameError.OUT_OF_RANGE, fid, spec.name, detail, now), None
         counter = int(vals["AliveCounter"]) if spec.protected else None
         return Decoded(spec.name, vals, now), counter
+
+
+_COUNTER_ERRORS = {CounterVerdict.REPEATED: FrameError.COUNTER_REPEATED,
+                   CounterVerdict.JUMPED: FrameError.COUNTER_JUMPED,
+                   CounterVerdict.INVALID: FrameError.COUNTER_JUMPED}
 
 
 @dataclass
@@ -304,9 +330,7 @@ class RxChecker:
             state.reset()
         self._last_rx[dec.name] = now
         verdict = state.update(counter)
-        kind = {CounterVerdict.REPEATED: FrameError.COUNTER_REPEATED,
-                CounterVerdict.JUMPED: FrameError.COUNTER_JUMPED,
-                CounterVerdict.INVALID: FrameError.COUNTER_JUMPED}.get(verdict)
+        kind = _COUNTER_ERRORS.get(verdict)
         if kind is not None:
             return BadFrame(kind, spec.frame_id, dec.name, f"counter {counter}", now)
         if not state.valid:
