@@ -5,7 +5,9 @@ loop runs on monotonic deadlines (scaled by `loop.time_scale`), calls `GatewayCo
 and sends its frames right after the solve. With `loop.phase_align` the deadlines are
 placed `phase_margin_ms` after the wheel-speed frames' arrival and follow that phase
 slowly (at most 1 % of a period per cycle), so the inputs are fresh when the cycle starts
-and the sensor node's clock may drift against ours without a cycle slip; a cycle starts
+and the sensor node's clock may drift against ours without a cycle slip; a step of the
+phase (the sensor node restarted) is taken at once after three cycles
+(`gateway.common.clock.PhaseFollower`; `phase_relocks` in the stop line). A cycle starts
 on its wheel-speed frame's arrival itself, within `loop.wake_window_ms` of the deadline
 (`gateway.common.clock.FrameWake`), so a frame that comes a little late is still
 answered in its own cycle and one on time is answered at once. Send errors
@@ -41,6 +43,7 @@ from gateway.common import log as glog
 from gateway.common.clock import (
     FrameWake,
     GcWatch,
+    PhaseFollower,
     RateKeeper,
     RateStats,
     ScaledClock,
@@ -108,7 +111,6 @@ class Daemon:
         self.stop_event = threading.Event()
         self.tx_errors = 0
         self._tx_failed = False
-        self._aligned = False
         sock = raw_socket(bus)
         self.rx_buffer = (enlarge(sock, cfg.bus.rx_buffer_bytes)
                           if sock is not None and cfg.bus.rx_buffer_bytes else None)
@@ -139,22 +141,6 @@ class Daemon:
                                "kernel before the gateway read them",
                                total=self.drops.total)
 
-    def _follow_phase(self, rate: RateKeeper, deadline: float) -> None:
-        """Steer the deadlines towards `phase_margin_ms` after the wheel-speed frame."""
-        sample = self.core.store.get(WAKE_ON)
-        if sample is None:
-            return
-        period = self.core.period
-        target = self.cfg.loop.phase_margin_ms / 1000.0
-        # phase of the frame's arrival within the period, relative to the next deadline
-        offset = (rate.next_t - sample.read_time) % period
-        error = (offset - target + period / 2) % period - period / 2
-        if self._aligned:
-            rate.shift(-error * 0.1, 0.01 * period)
-        else:
-            rate.shift(-error, period)
-            self._aligned = True
-
     def _frame_wake(self) -> FrameWake | None:
         """The wake on the wheel-speed frame (`loop.wake_window_ms`), with phase_align."""
         loop = self.cfg.loop
@@ -179,6 +165,10 @@ class Daemon:
             _LOG.warning(glog.kv("realtime settings not granted", refused=rt.refusal()))
         notify = Notifier()
         rate = RateKeeper(self.clock, self.core.period, self.cfg.loop.max_lag_periods)
+        loop = self.cfg.loop
+        phase = (PhaseFollower(self.core.period, loop.phase_margin_ms / 1000.0,
+                               max(loop.wake_window_ms / 1000.0, 0.1 * self.core.period))
+                 if loop.phase_align else None)
         watchdog_every = notify.watchdog_s / 2 if notify.watchdog_s else None
         frozen = freeze_heap()
         gc_watch = GcWatch()
@@ -204,8 +194,8 @@ class Daemon:
                     for msg in frames[1:]:
                         self.send(msg)
                     self._watch_drops()
-                    if self.cfg.loop.phase_align:
-                        self._follow_phase(rate, deadline)
+                    if phase is not None and (sample := store.get(WAKE_ON)) is not None:
+                        phase.follow(rate, sample.read_time)
                     if self.on_cycle is not None:
                         self.on_cycle(CycleTiming(deadline, woke, sent, self.clock.now(),
                                                   rate.stats))
@@ -233,7 +223,9 @@ class Daemon:
                               implausible=store.checker.stats.bad[FrameError.IMPLAUSIBLE],
                               unconfirmed=store.checker.stats.unconfirmed,
                               rx_dropped=self.drops.total,
-                              listener_errors=listener.errors, gc_pauses=gc_watch.pauses,
+                              listener_errors=listener.errors,
+                              phase_relocks=phase.relocks if phase is not None else 0,
+                              gc_pauses=gc_watch.pauses,
                               gc_max_ms=gc_watch.max_s * 1e3))
         return 0
 

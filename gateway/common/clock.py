@@ -173,3 +173,36 @@ class RateKeeper:
     def lagging(self) -> bool:
         """True when the last cycle started more than one period late."""
         return self.stats.last_lateness > self.period
+
+
+class PhaseFollower:
+    """Keeps a loop's deadlines `margin` (scaled s) after its input frame's arrival.
+
+    The first frame sets the phase at once; then the deadlines follow slowly, a tenth of
+    the error and at most 1 % of a period per cycle (a sensor clock drifting against ours,
+    and one late frame, move them little); a phase step (the error beyond `step` for
+    `RELOCK_CYCLES` cycles in a row: the sensor node restarted, the bus was interrupted)
+    is taken at once, instead of at 1 % a period per cycle (50 cycles of answers up to
+    5 ms late for a step of half a period).
+    """
+
+    RELOCK_CYCLES = 3
+
+    def __init__(self, period: float, margin: float, step: float) -> None:
+        self.period, self.margin, self.step = period, margin, step
+        self.aligned = False
+        self.relocks = 0
+        self._off = 0
+
+    def follow(self, rate: RateKeeper, arrival: float) -> float:
+        """Steer `rate`'s next deadlines towards `margin` after `arrival` (the scaled time
+        the frame was read); return the shift."""
+        period = self.period
+        offset = (rate.next_t - arrival) % period  # the frame's phase before the deadline
+        error = (offset - self.margin + period / 2) % period - period / 2
+        self._off = self._off + 1 if abs(error) > self.step else 0
+        if not self.aligned or self._off >= self.RELOCK_CYCLES:
+            self.relocks += self.aligned
+            self.aligned, self._off = True, 0
+            return rate.shift(-error, period)
+        return rate.shift(-error * 0.1, 0.01 * period)

@@ -7,7 +7,7 @@ import threading
 
 import pytest
 
-from gateway.common.clock import FrameWake, RateKeeper, ScaledClock
+from gateway.common.clock import FrameWake, PhaseFollower, RateKeeper, ScaledClock
 
 PERIOD = 0.01
 WINDOW = 0.002
@@ -105,3 +105,42 @@ def test_frame_wake_counts_frames_from_where_it_is_armed() -> None:
     assert wake.event.is_set()
     wake.arm(2.0)  # arming clears it
     assert not wake.event.is_set()
+
+
+def _follow(follower: PhaseFollower, rate: RateKeeper, clock: StepClock,
+            phase: float, cycles: int) -> list[float]:
+    """`cycles` cycles with the frame read `phase` (s) after each period's start; the
+    frame's phase before each deadline (s), as the loop sees it."""
+    seen = []
+    for _ in range(cycles):
+        deadline = rate.wait()
+        k = round((deadline - phase) / PERIOD)
+        arrival = k * PERIOD + phase
+        if arrival > clock.t:
+            arrival -= PERIOD
+        follower.follow(rate, arrival)
+        seen.append((rate.next_t - arrival) % PERIOD)
+    return seen
+
+
+def test_phase_follower_locks_follows_and_relocks_after_a_step() -> None:
+    clock = StepClock(FrameWake(WINDOW))
+    rate = RateKeeper(clock, PERIOD)
+    follower = PhaseFollower(PERIOD, 0.0005, WINDOW)
+    seen = _follow(follower, rate, clock, 0.0031, 5)
+    assert seen[0] == pytest.approx(0.0005, abs=1e-9)  # locked at once
+    assert follower.relocks == 0
+    # a step of half a period (the sensor node restarted): taken after three cycles
+    seen = _follow(follower, rate, clock, 0.0081, 6)
+    assert follower.relocks == 1
+    assert all(abs(s - (0.0005)) > WINDOW for s in seen[:2])
+    assert seen[2:] == pytest.approx([0.0005] * 4, abs=1e-9)
+    # one frame off its phase moves the deadlines by at most 1 % of a period, no relock
+    before = rate.next_t
+    follower.follow(rate, rate.next_t - 0.0005 + 0.004)
+    assert abs(rate.next_t - before) <= 0.01 * PERIOD + 1e-12 and follower.relocks == 1
+    # a slow drift (1 us a cycle) is followed without a relock
+    seen = _follow(follower, rate, clock, 0.0081, 3)
+    for k in range(200):
+        seen = _follow(follower, rate, clock, 0.0081 + 1e-6 * k, 1)
+    assert follower.relocks == 1 and seen[0] == pytest.approx(0.0005, abs=2e-5)
