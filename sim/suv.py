@@ -195,7 +195,7 @@ class SuvVehicle(veh.StepDriver):
     def __init__(self, params: PlantParams, road: EffectiveRoad, state: FloatArray,
                  cache_dir: Path | None = None) -> None:
         self.layout = lay = layout_of(params)
-        super().__init__(params, road, state, build_step(params), lay.n_motors, cache_dir)
+        super().__init__(params, road, state, build_step, lay.n_motors, cache_dir)
         self._cmd_view = self._cmd.reshape((lay.n_motors, self.n_sub), order="F")
 
     def step(self, command: FloatArray) -> None:

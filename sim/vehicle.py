@@ -28,7 +28,9 @@ at the start, middle and end of every substep) as a parameter array built in num
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -246,6 +248,12 @@ def build_ode(p: PlantParams) -> ca.Function:
                        ["x", "u"], ["xdot", "acc"])
 
 
+@functools.lru_cache(maxsize=32)
+def _ode_of(p: PlantParams) -> ca.Function:
+    """`build_ode(p)`, once per process for each plant (`Vehicle.reset` evaluates it)."""
+    return build_ode(p)
+
+
 def build_step(p: PlantParams) -> ca.Function:
     """(x0[39], cmd[1 x N], road[8 x 2N+1]) -> (X[39 x N] after each substep, acc[2] at the end).
 
@@ -394,23 +402,35 @@ def _vertical_statics(p: PlantParams, c: Constants, f_bush: FloatArray,
     return np.asarray(np.linalg.solve(a_mat, rhs), dtype=np.float64)
 
 
+@functools.lru_cache(maxsize=32)
+def compiled_step(build: Callable[[PlantParams], ca.Function], params: PlantParams,
+                  cache_dir: Path | None = None) -> ca.Function:
+    """`build(params)` compiled (`gateway.common.casadi_build.compiled`), once per process
+    for each plant: a study's cells, the tests and the laps of a run build the same plant
+    many times, and the symbolic build and the code generation behind the compiled cache's
+    key cost more than the first second of a lockstep run."""
+    return compiled(build(params), cache_dir=cache_dir, enable=params.integration.compile)
+
+
 class StepDriver:
     """Numpy-side driver of a compiled step: road sampling, state buffers, outputs.
 
     The step is evaluated through a CasADi FunctionBuffer bound to preallocated numpy
-    arrays, so one call costs the compiled arithmetic and little else. `step_fn` takes
-    (state, `n_cmd` commands per substep, road) and returns (trajectory, acceleration);
+    arrays, so one call costs the compiled arithmetic and little else. `build(params)`
+    gives the step, which takes (state, `n_cmd` commands per substep, road) and returns
+    (trajectory, acceleration), built once per process (`compiled_step`);
     shared by `Vehicle` and the SUV plant (`sim.suv.SuvVehicle`).
     """
 
     def __init__(self, params: PlantParams, road: EffectiveRoad, state: FloatArray,
-                 step_fn: ca.Function, n_cmd: int, cache_dir: Path | None = None) -> None:
+                 build: Callable[[PlantParams], ca.Function], n_cmd: int,
+                 cache_dir: Path | None = None) -> None:
         self.params = params
         self.road = road
         self.consts = constants(params)
         self.n_sub = n = params.integration.substeps
         self.dt = params.integration.step_s
-        self._fn = compiled(step_fn, cache_dir=cache_dir, enable=params.integration.compile)
+        self._fn = compiled_step(build, params, cache_dir)
         self._tau: FloatArray = np.arange(2 * n + 1, dtype=np.float64) * (0.5 * self.dt / n)
         self._x = np.array(state, dtype=np.float64)
         self._cmd = np.zeros(n_cmd * n)
@@ -467,8 +487,8 @@ class Vehicle(StepDriver):
         if params.drivetrain.layout != "rear-central":
             raise ValueError(f"sim.vehicle drives the rear-central layout, not "
                              f"{params.drivetrain.layout!r} (see sim.suv)")
-        super().__init__(params, road, state, build_step(params), 1, cache_dir)
-        self._ode = build_ode(params)
+        super().__init__(params, road, state, build_step, 1, cache_dir)
+        self._ode = _ode_of(params)
         self.reset(state)
 
     def reset(self, state: FloatArray) -> None:

@@ -75,7 +75,11 @@ class BadFrame:
     timestamp: float
 
 
-_Sig = tuple[str, int, int, int, float, float]  # name, shift, mask, sign bit, scale, offset
+# decoding: name, shift, mask, sign bit, scale, offset, and the receive range check's
+# limits (the DBC's [minimum, maximum], 1e-9 either side)
+_Dec = tuple[str, int, int, int, float, float, float, float]
+# encoding: name, the transmit range (cantools' own tolerance), offset, scale, mask, shift
+_Enc = tuple[str, float, float, float, float, int, int]
 
 
 def _shift(sig: cantools.database.can.Signal, length: int) -> int:
@@ -97,21 +101,20 @@ class Layout:
             "big" if msg_def.signals and msg_def.signals[0].byte_order == "big_endian"
             else "little")
         self.names = frozenset(s.name for s in msg_def.signals)
-        self.sigs: list[_Sig] = []
-        self.bounds: list[tuple[str, float, float, object]] = []
-        # the receive side's range check: the DBC's [minimum, maximum], 1e-9 either side
-        self.limits: list[tuple[float, float]] = []
+        self.dec: list[_Dec] = []
+        self.enc: list[_Enc] = []
         for sig in msg_def.signals:
             conv = sig.conversion
+            scale, offset = float(conv.scale), float(conv.offset)
             mask = (1 << sig.length) - 1
             sign = 1 << (sig.length - 1) if sig.is_signed else 0
-            self.sigs.append((sig.name, _shift(sig, self.length), mask, sign, conv.scale,
-                              conv.offset))
-            self.limits.append((-math.inf if sig.minimum is None else sig.minimum - 1e-9,
-                                math.inf if sig.maximum is None else sig.maximum + 1e-9))
-            tol = abs(conv.scale) * 1e-6  # cantools' own range tolerance on encode
-            self.bounds.append((sig.name, cast(float, sig.minimum) - tol,
-                                cast(float, sig.maximum) + tol, conv.numeric_scaled_to_raw))
+            shift = _shift(sig, self.length)
+            self.dec.append((sig.name, shift, mask, sign, scale, offset,
+                             -math.inf if sig.minimum is None else sig.minimum - 1e-9,
+                             math.inf if sig.maximum is None else sig.maximum + 1e-9))
+            tol = abs(scale) * 1e-6  # cantools' own range tolerance on encode
+            self.enc.append((sig.name, cast(float, sig.minimum) - tol,
+                             cast(float, sig.maximum) + tol, offset, scale, mask, shift))
 
     @staticmethod
     def fits(msg_def: cantools.database.can.Message) -> bool:
@@ -134,41 +137,37 @@ class Layout:
 
     def decode(self, data: bytes) -> dict[str, float]:
         """Physical values by signal name (raw * scale + offset, as cantools computes it)."""
-        word = int.from_bytes(data, self.order)
-        out = {}
-        for name, shift, mask, sign, scale, offset in self.sigs:
-            raw = (word >> shift) & mask
-            if raw & sign:
-                raw -= mask + 1
-            out[name] = float(raw * scale + offset)
-        return out
+        return self.decode_checked(data)[0]
 
     def decode_checked(self, data: bytes) -> tuple[dict[str, float], str | None]:
         """`decode` with the range check in the same pass: the values, and the name of the
         first signal outside its DBC range (None when all are inside)."""
         word = int.from_bytes(data, self.order)
         out = {}
-        for (name, shift, mask, sign, scale, offset), (lo, hi) in zip(self.sigs, self.limits,
-                                                                      strict=True):
+        bad = None
+        for name, shift, mask, sign, scale, offset, lo, hi in self.dec:
             raw = (word >> shift) & mask
             if raw & sign:
                 raw -= mask + 1
             out[name] = v = float(raw * scale + offset)
-            if not lo <= v <= hi:
-                return out, name
-        return out, None
+            if bad is None and not lo <= v <= hi:
+                bad = name
+        return out, bad
 
     def encode(self, values: Mapping[str, float]) -> bytearray | None:
-        """The payload, or None when `values` is not exactly the signals, all in range."""
+        """The payload, or None when `values` is not exactly the signals, all in range.
+
+        The raw value is round((value - offset) / scale), what cantools' conversions
+        compute for integer signals (the identity's and the integer-scaled one's are the
+        same number in floats)."""
         if values.keys() != self.names:
             return None
         word = 0
-        for (name, shift, mask, *_), (_, lo, hi, to_raw) in zip(self.sigs, self.bounds,
-                                                                 strict=True):
+        for name, lo, hi, offset, scale, mask, shift in self.enc:
             v = values[name]
             if not lo <= v <= hi:
                 return None
-            word |= (cast(int, to_raw(v)) & mask) << shift  # type: ignore[operator]
+            word |= (round((v - offset) / scale) & mask) << shift
         return bytearray(word.to_bytes(self.length, self.order))
 
 

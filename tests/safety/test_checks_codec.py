@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import struct
 from pathlib import Path
 
 import can
@@ -173,6 +174,14 @@ def test_range_limits_are_inclusive_and_one_lsb_beyond_is_refused(name: str,
             assert bad.kind is FrameError.OUT_OF_RANGE
             assert bad.detail == (f"{signal}={raw * sig.scale:g} outside "
                                   f"[{sig.minimum:g}, {sig.maximum:g}]")
+
+
+def test_the_first_signal_out_of_range_is_reported() -> None:
+    fid = CODEC.table.by_name["WheelSpeeds"].frame_id
+    data = struct.pack("<4h", 0, 32001, 0, -32001)  # FR and RR beyond +-160 rad/s
+    bad = _bad(CODEC.decode(raw_frame(fid, data)))
+    assert bad.kind is FrameError.OUT_OF_RANGE
+    assert bad.detail.startswith("WheelSpeedFR=160.005 outside")
 
 
 def test_signal_without_range_is_not_range_checked(tmp_path: Path) -> None:
