@@ -9,7 +9,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway.common.codec import BadFrame, Codec, CodecError, Decoded, FrameError, RxChecker
+from gateway.common.codec import (
+    BadFrame,
+    Codec,
+    CodecError,
+    Decoded,
+    FrameError,
+    RxChecker,
+    load_dbc,
+)
 from gateway.common.e2e import COUNTER_MODULO, crc8
 
 _CODEC = Codec()
@@ -224,3 +232,14 @@ def test_layouts_only_where_every_value_in_range_packs(tmp_path: Path) -> None:
         ref = msg_def.encode({"X": x}, strict=True)
         assert bytes(codec._fast["Wide_BE"].encode({"X": float(x)}) or b"") == ref
         assert codec._fast["Wide_BE"].decode(ref) == {"X": float(x)}
+
+
+def test_dbc_parsed_once_per_version_of_its_file(tmp_path: Path) -> None:
+    dbc = tmp_path / "one.dbc"
+    text = 'VERSION ""\nNS_ :\nBS_:\nBU_: A\nBO_ 100 One: 2 A\n SG_ X : 0|16@1- (1,0) [0|0] "" A\n'
+    dbc.write_text(text)
+    first = load_dbc(dbc)
+    assert load_dbc(dbc) is first and Codec(dbc).db is first  # parsed once
+    dbc.write_text(text.replace("BO_ 100 One", "BO_ 101 Other"))
+    second = Codec(dbc).db  # the file changed: parsed again
+    assert second is not first and [m.name for m in second.messages] == ["Other"]

@@ -14,6 +14,7 @@ classified (`FrameError`) and returned, never raised: the control loop only ever
 from __future__ import annotations
 
 import enum
+import functools
 import logging
 import math
 from collections.abc import Callable, Mapping
@@ -171,12 +172,25 @@ class Layout:
         return bytearray(word.to_bytes(self.length, self.order))
 
 
+@functools.lru_cache(maxsize=8)
+def _load(path: str, mtime_ns: int, size: int) -> cantools.database.can.Database:
+    """The parsed DBC at `path` as it is now (the key's stamp), parsed once per process:
+    the codecs of a study's or a test's many lockstep runs share it (read-only)."""
+    return cast(cantools.database.can.Database, cantools.database.load_file(path, strict=True))
+
+
+def load_dbc(dbc_path: str | Path | None = None) -> cantools.database.can.Database:
+    """The DBC (the project's own by default), parsed once for each version of its file."""
+    path = Path(dbc_path or DBC_PATH).resolve()
+    st = path.stat()
+    return _load(str(path), st.st_mtime_ns, st.st_size)
+
+
 class Codec:
     """Encode and decode the prototype's frames by message name, from the one DBC."""
 
     def __init__(self, dbc_path: str | Path | None = None) -> None:
-        self.db = cast(cantools.database.can.Database,
-                       cantools.database.load_file(str(dbc_path or DBC_PATH), strict=True))
+        self.db = load_dbc(dbc_path)
         self.table = MessageTable(self.db)
         self._defs = {m.name: m for m in self.db.messages}
         self._fast = {m.name: Layout(m) for m in self.db.messages if Layout.fits(m)}
