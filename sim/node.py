@@ -95,6 +95,7 @@ class PlantNode:
         n = params.integration.substeps
         self._sub_t: FloatArray = np.arange(n, dtype=np.float64) * (self.dt / n)
         self._edge_t: FloatArray = np.arange(n + 1, dtype=np.float64) * (self.dt / n)
+        self._angles: FloatArray = np.zeros((4, n + 1))
         self._gps_period = min((s.period_s for s in self.specs if "VBOX" in s.senders),
                                default=self.dt)
         self._rlog = RateLimitedLog(_LOG)
@@ -191,14 +192,14 @@ class PlantNode:
             self._rlog.warning("recv", "receive failed", error=str(exc),
                                count=self.recv_errors)
         self.inverter.update(self.request, now)
-        angles0 = self.vehicle.x[veh.ANGLE:veh.ANGLE + 4].copy()
+        angles = self._angles  # the wheels' angles at the step's start, then after each substep
+        angles[:, 0] = self.vehicle.x[veh.ANGLE:veh.ANGLE + 4]
         self.vehicle.step(self.inverter.delayed(self._sub_t))
         self.k += 1
         self.t = round(self.k * self.dt, 9)
         x = self.vehicle.x
-        traj = self.vehicle.traj[veh.ANGLE:veh.ANGLE + 4]
-        self.wheel_speed = self.wheels.update(now + self._edge_t, np.hstack((angles0[:, None],
-                                                                             traj)))
+        angles[:, 1:] = self.vehicle.traj[veh.ANGLE:veh.ANGLE + 4]
+        self.wheel_speed = self.wheels.update(now + self._edge_t, angles)
         self.gps.record(self.t, float(x[veh.XB]), float(x[veh.VXB]))
         self._check_on_route(float(x[veh.XB]))
         self._record(x)

@@ -247,7 +247,9 @@ class EffectiveRoad:
         p0 = (start - self.x0) * (1.0 / self.dx)
         dp = speed * (1.0 / self.dx)
         span = dp * float(tau[-1])
-        if p0.min() < 0.0 or (p0 + span).max() > self._last or span.min() < 0.0:
+        # the range check in floats (four corners: numpy's reductions cost more than this)
+        lo, hi = min(p0.tolist()), max((p0 + span).tolist())
+        if lo < 0.0 or hi > self._last or min(span.tolist()) < 0.0:
             self.sample_into(start[:, None] + speed[:, None] * tau[None, :], out)
             return
         pos = p0[:, None] + dp[:, None] * tau[None, :]

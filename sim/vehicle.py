@@ -475,7 +475,7 @@ class StepDriver:
         if self._buf.ret() != 0:
             raise RuntimeError(f"{what} step evaluation failed")
         x[:] = self.traj[:, -1]
-        if not np.isfinite(x[VXB]):
+        if not math.isfinite(x[VXB]):
             raise FloatingPointError(f"{what} state is not finite")
 
 
