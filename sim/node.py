@@ -35,6 +35,9 @@ from sim.sensors import Gps, GpsSample, WheelSpeedSensors, imu_accel, suspension
 PLANT_NODES = ("VCU", "INV", "WSS", "SUSP", "VBOX", "IMU")
 _LOG = logging.getLogger("quadgw.plant")
 _PAYLOAD_CACHE = 4096
+# the signal names of the wheel-speed and suspension frames, corner by corner
+_WSS = tuple(f"WheelSpeed{c}" for c in veh.CORNERS)
+_SUSP = tuple(f"SuspTravel{c}" for c in veh.CORNERS)
 
 FloatArray = NDArray[np.float64]
 _LOG_FIELDS = ("time", "accel", "torque_command", "torque_request", "correction_applied",
@@ -295,13 +298,13 @@ class PlantNode:
                 "TorqueActual": torque, "MotorSpeed": speed}
 
     def _wss(self) -> dict[str, float]:
-        return {f"WheelSpeed{c}": float(v) for c, v in zip(veh.CORNERS, self.wheel_speed,
-                                                            strict=True)}
+        return dict(zip(_WSS, np.asarray(self.wheel_speed, dtype=np.float64).tolist(),
+                        strict=True))
 
     def _susp(self) -> dict[str, float]:
         mm = suspension_travel_mm(self.vehicle.suspension_travel(),
                                   self.params.sensors.suspension.noise_mm, self.rng)
-        return {f"SuspTravel{c}": float(v) for c, v in zip(veh.CORNERS, mm, strict=True)}
+        return dict(zip(_SUSP, mm, strict=True))
 
     def _imu(self) -> dict[str, float]:
         x, acc = self.vehicle.x, self.vehicle.accel

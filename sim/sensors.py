@@ -93,10 +93,11 @@ class WheelSpeedSensors:
 
 
 def suspension_travel_mm(travel_m: FloatArray, noise_mm: float,
-                         rng: np.random.Generator) -> FloatArray:
-    """Wire sensor readings (mm, compression positive)."""
-    out: FloatArray = travel_m * 1000.0 + noise_mm * rng.standard_normal(4)
-    return out
+                         rng: np.random.Generator) -> list[float]:
+    """Wire sensor readings (mm, compression positive), FL, FR, RL, RR (in floats: four
+    values, where numpy's per-call cost is most of the work)."""
+    noise = rng.standard_normal(4).tolist()
+    return [t * 1000.0 + noise_mm * n for t, n in zip(travel_m.tolist(), noise, strict=True)]
 
 
 def imu_accel(ax: float, az: float, pitch: float, params: ImuParams, gravity: float,

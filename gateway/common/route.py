@@ -176,7 +176,7 @@ class RouteMap:
 
     def heading_deg(self, station: float) -> float:
         """Direction of travel at `station`, degrees clockwise from north in [0, 360)."""
-        i = int(np.clip(np.searchsorted(self.station, station) - 1, 0, self.station.size - 2))
+        i = min(max(int(np.searchsorted(self.station, station)) - 1, 0), self.station.size - 2)
         de, dn = self.east[i + 1] - self.east[i], self.north[i + 1] - self.north[i]
         return math.degrees(math.atan2(de, dn)) % 360.0
 
