@@ -406,9 +406,9 @@ def _vertical_statics(p: PlantParams, c: Constants, f_bush: FloatArray,
 def compiled_step(build: Callable[[PlantParams], ca.Function], params: PlantParams,
                   cache_dir: Path | None = None) -> ca.Function:
     """`build(params)` compiled (`gateway.common.casadi_build.compiled`), once per process
-    for each plant: a study's cells, the tests and the laps of a run build the same plant
-    many times, and the symbolic build and the code generation behind the compiled cache's
-    key cost more than the first second of a lockstep run."""
+    for each plant: a study's cells and the tests build the same plant many times, and the
+    symbolic build and the code generation behind the compiled cache's key cost about
+    55 ms a plant (the wall time of a lockstep run's first simulated second)."""
     return compiled(build(params), cache_dir=cache_dir, enable=params.integration.compile)
 
 
