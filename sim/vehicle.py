@@ -407,8 +407,9 @@ def compiled_step(build: Callable[[PlantParams], ca.Function], params: PlantPara
                   cache_dir: Path | None = None) -> ca.Function:
     """`build(params)` compiled (`gateway.common.casadi_build.compiled`), once per process
     for each plant: a study's cells and the tests build the same plant many times, and the
-    symbolic build and the code generation behind the compiled cache's key cost about
-    55 ms a plant (the wall time of a lockstep run's first simulated second)."""
+    symbolic build and the code generation behind the compiled cache's key cost 30-40 ms
+    a plant (its ODE, `_ode_of`, 15 ms more): about a lockstep run's first simulated
+    second."""
     return compiled(build(params), cache_dir=cache_dir, enable=params.integration.compile)
 
 
