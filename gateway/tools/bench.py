@@ -3,7 +3,8 @@
 - solver: the RTI step against a full ipopt solve of the same OCPs, on the states,
   previews and torque histories of a closed-loop zebra-bump run (nmpc.bench).
 - sim: real-time factors of the plant alone and of the lockstep closed loop (passive and
-  NMPC), each timed in the same run, and their ratio.
+  NMPC), each timed in the same run, and their ratio; per lockstep cycle the gateway's,
+  the plant's and the NMPC's share of the wall time.
 - survey: route maps surveyed from simulated passive laps against the true roads
   (gateway.tools.survey_bench).
 - latency: the daemon in real time against the real-time plant in a process of its own:
@@ -80,7 +81,9 @@ def _around_event(cases: list[tuple[Any, ...]], n: int) -> list[tuple[Any, ...]]
 
 
 def bench_sim(cfg: GatewayConfig, scenario: str = "zebra-bump") -> dict[str, Any]:
-    """Real-time factors: plant alone, lockstep passive, lockstep NMPC (same run)."""
+    """Real-time factors: plant alone, lockstep passive, lockstep NMPC (same run), with
+    each lockstep run's ms per cycle in the gateway (receive checks and cycle), in the
+    plant (its step and the bus: the rest of the wall time) and in the NMPC's solve."""
     from gateway.tools.lockstep import run_lockstep
     from sim.bench import bench_plant
     from sim.params import load_params
@@ -93,9 +96,14 @@ def bench_sim(cfg: GatewayConfig, scenario: str = "zebra-bump") -> dict[str, Any
         c = replace(cfg, controller=replace(cfg.controller, kind=kind))
         run_lockstep(c, sc, params, duration=0.5)  # warm-up: build and load the solver
         run = run_lockstep(c, sc, params)
+        n = max(len(run.records), 1)
         out[f"lockstep_{kind}"] = {
             "realtime_factor": run.realtime_factor, "sim_s": run.sim_s, "wall_s": run.wall_s,
-            "gateway_ms_per_cycle": 1e3 * run.gateway_wall_s / max(len(run.records), 1)}
+            # the gateway: its receive checks and its cycle; the rest of the wall time is
+            # the plant's step and the lockstep bus; the NMPC's part of the gateway's
+            "gateway_ms_per_cycle": 1e3 * run.gateway_wall_s / n,
+            "plant_ms_per_cycle": 1e3 * (run.wall_s - run.gateway_wall_s) / n,
+            "solve_ms_per_cycle": sum(r.solve_ms for r in run.records) / n}
     out["realtime_factor"] = out["lockstep_nmpc"]["realtime_factor"]
     out["target_realtime_factor"] = 20.0
     rtf_plant = plant.get("real_time_factor")
