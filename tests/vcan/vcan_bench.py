@@ -424,13 +424,14 @@ class VcanBench:
         return Lap(label, scale, self.period, t0, frames, wheel_ts, [c.ts for c in corr], corr,
                    vcu)
 
-    def lap_misses_so_far(self, t0: float) -> int:
-        """Deadline misses (see Lap.misses) from bus time `t0` to now."""
+    def lap_so_far(self, t0: float) -> Lap:
+        """The lap from bus time `t0` to now, as far as its wheel-speed, correction and
+        torque-request frames go (for `Lap.misses` and `Lap.max_wheel_gap`)."""
         corr = [c.ts for c in self.corrections_since(t0)]
         wheel = [ts for ts, _ in self.wheels if ts >= t0]
         vcu = [f.ts for f in self.since(t0, ID_VCU)]
         return Lap("partial", self._current_scale(), self.period, t0, [], wheel, corr,
-                   [], vcu).misses()
+                   [], vcu)
 
     # --- the time scale ------------------------------------------------------------------
     def calibrate(self) -> float:
@@ -500,7 +501,9 @@ class VcanBench:
             trial.solve_ms = [s.solve_ms for s in self.statuses_since(plant.first_frame)
                               if s.solve_ms > 0.0]
             trial.plant_late = plant.late()
-            trial.misses = self.lap_misses_so_far(plant.first_frame)
+            so_far = self.lap_so_far(plant.first_frame)
+            trial.misses = so_far.misses()
+            trial.max_wheel_gap = so_far.max_wheel_gap()  # an aborted lap reports it too
             trial.solver_late = solver_budget_failures(run.proc.read_log())
             trial.reached_s = (self.wheels[-1][0] - plant.first_frame) / scale
             if trial.plant_late:
