@@ -374,14 +374,21 @@ def steady_state(v: float, torque: float, params: ModelParams | None = None) -> 
     ``reference_accel(torque, v)`` (zero when the torque balances the resistances).
     """
     p = params or ModelParams()
-    q = _steady_solver(p) @ np.array([1.0, v * v, torque])
+    return _steady(_steady_solver(p), v, torque, p)
+
+
+def _steady(solver: FloatArray, v: float, torque: float, p: ModelParams,
+            twist: bool = True) -> FloatArray:
+    """`steady_state` from the flat-road balance `solver` (`_steady_solver`); without
+    `twist`, the compliant drivetrain's static twist is left at zero."""
+    q = solver @ np.array([1.0, v * v, torque])
     x = np.zeros(N_STATES)
     x[IX_V] = v
     x[IX_ZB], x[IX_PITCH] = q[0], q[1]
     x[IX_DX] = q[2:6]
     x[IX_ZU] = q[6:10]
     x[IX_TM] = torque
-    if p.compliant:
+    if p.compliant and twist:
         x[IX_TW] = twist_for(float(q[10]), p)
     return x
 
@@ -443,13 +450,19 @@ def with_suspension_travel(x: FloatArray, travel: FloatArray,
                            travel_rate: FloatArray | None = None,
                            params: ModelParams | None = None) -> FloatArray:
     """Copy of `x` whose hub heights (and rates) give the measured travel; body kept."""
-    pos = _corner_table(params or ModelParams())["x"]
     out = np.array(x, dtype=np.float64)
-    out[IX_ZU] = out[IX_ZB] - pos * out[IX_PITCH] + np.asarray(travel, dtype=np.float64)
-    if travel_rate is not None:
-        out[IX_ZU_DOT] = (out[IX_ZB_DOT] - pos * out[IX_PITCH_DOT]
-                          + np.asarray(travel_rate, dtype=np.float64))
+    _set_travel(out, _corner_table(params or ModelParams())["x"], travel, travel_rate)
     return out
+
+
+def _set_travel(x: FloatArray, pos: FloatArray, travel: ArrayLike,
+                travel_rate: ArrayLike | None) -> None:
+    """Put `x`'s hubs (and their rates) where the measured travel says, in place; `pos`:
+    the corners' positions ahead of the sprung centre of mass."""
+    x[IX_ZU] = x[IX_ZB] - pos * x[IX_PITCH] + np.asarray(travel, dtype=np.float64)
+    if travel_rate is not None:
+        x[IX_ZU_DOT] = (x[IX_ZB_DOT] - pos * x[IX_PITCH_DOT]
+                        + np.asarray(travel_rate, dtype=np.float64))
 
 
 class StateBuilder:
@@ -467,14 +480,6 @@ class StateBuilder:
               twist: bool = True) -> FloatArray:
         """Steady state at speed `v` and motor torque `torque`, hubs at the measured
         suspension travel and rates (the body's rates are zero at steady state)."""
-        q = self._solver @ np.array([1.0, v * v, torque])
-        x = np.zeros(N_STATES)
-        x[IX_V] = v
-        x[IX_ZB], x[IX_PITCH] = q[0], q[1]
-        x[IX_DX] = q[2:6]
-        x[IX_ZU] = x[IX_ZB] - self._pos * x[IX_PITCH] + np.asarray(travel, dtype=np.float64)
-        x[IX_ZU_DOT] = travel_rate
-        x[IX_TM] = torque
-        if self.p.compliant and twist:
-            x[IX_TW] = twist_for(float(q[10]), self.p)
+        x = _steady(self._solver, v, torque, self.p, twist)
+        _set_travel(x, self._pos, travel, travel_rate)
         return x
