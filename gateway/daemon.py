@@ -1,8 +1,10 @@
 """`quadgw run`: the gateway daemon on a real bus (socketcan can0 / vcan0, or virtual).
 
-Reception runs in python-can's Notifier thread into the latest-value store; the control
-loop runs on monotonic deadlines (scaled by `loop.time_scale`), calls `GatewayCore.cycle`
-and sends its frames right after the solve. With `loop.phase_align` the deadlines are
+The control loop runs on monotonic deadlines (scaled by `loop.time_scale`), calls
+`GatewayCore.cycle` and sends its frames right after the solve. Between cycles it reads
+the bus itself into the latest-value store (`loop.receive: inline`,
+`gateway.rxqueue.InlineReceiver`: a frame and the cycle it starts in one thread), or
+python-can's Notifier thread does (`thread`). With `loop.phase_align` the deadlines are
 placed `phase_margin_ms` after the wheel-speed frames' arrival and follow that phase
 slowly (at most 1 % of a period per cycle), so the inputs are fresh when the cycle starts
 and the sensor node's clock may drift against ours without a cycle slip; a step of the
@@ -13,14 +15,14 @@ on its wheel-speed frame's arrival itself, within `loop.wake_window_ms` of the d
 answered in its own cycle and one on time is answered at once. Send errors
 (ENOBUFS, ENETDOWN) are counted and reported as the TX fault; the loop keeps going. On
 SocketCAN the kernel receive queue is enlarged to `bus.rx_buffer_bytes`, and frames the
-kernel still drops from it (the Notifier fell behind) are counted every cycle and logged;
+kernel still drops from it (reception fell behind) are counted every cycle and logged;
 a frame is stored as received when its kernel timestamp says, so one read late behind a
 backlog is as stale as it is (the phase alignment follows the time it was read).
 SIGTERM / SIGINT: a final zero
 correction frame, traces flushed, bus closed, exit 0. Under systemd it notifies READY and
 pings the watchdog every half interval. The `realtime` settings (gateway/realtime.py:
 scheduling policy and priority, CPU pinning, memory locking) are applied before the loop:
-the receive thread one priority below the loop thread; what the kernel refuses is logged
+a receive thread one priority below the loop thread; what the kernel refuses is logged
 in one warning line and the daemon runs on with what it was granted.
 """
 
@@ -54,7 +56,7 @@ from gateway.common.route import RouteMap
 from gateway.common.schema import ConfigError
 from gateway.config import GatewayConfig
 from gateway.core import GatewayCore
-from gateway.rxqueue import DropWatch, enlarge, queue_wait, raw_socket
+from gateway.rxqueue import DropWatch, InlineReceiver, enlarge, queue_wait, raw_socket
 from gateway.safety import FaultBit
 from gateway.sdnotify import Notifier
 from gateway.store import LatestValueStore, RxListener
@@ -158,9 +160,13 @@ class Daemon:
                               waited=lambda msg: queue_wait(msg, scale),
                               good=None if wake is None else
                               lambda dec, now: wake.stored(now) if dec.name == WAKE_ON else None)
-        rt = realtime.apply(self.cfg.realtime)  # the receive thread inherits these ...
-        notifier = can.Notifier(self.bus, [listener], timeout=0.05)
-        rt.raise_to_loop(self.cfg.realtime)  # ... and the loop is one priority above it
+        rt = realtime.apply(self.cfg.realtime)  # a receive thread inherits these ...
+        notifier, idle = None, None
+        if self.cfg.loop.receive == "inline":  # ... or the loop reads the bus itself
+            idle = InlineReceiver(self.bus, listener, self.clock.remaining).idle
+        else:
+            notifier = can.Notifier(self.bus, [listener], timeout=0.05)
+        rt.raise_to_loop(self.cfg.realtime, receive_thread=notifier is not None)
         if rt.refused:
             _LOG.warning(glog.kv("realtime settings not granted", refused=rt.refusal()))
         notify = Notifier()
@@ -176,13 +182,14 @@ class Daemon:
         notify.ready()
         _LOG.info(glog.kv("started", interface=self.cfg.bus.interface,
                           channel=self.cfg.bus.channel, time_scale=self.clock.scale,
-                          controller=self.cfg.controller.kind, frozen_objects=frozen,
+                          controller=self.cfg.controller.kind, receive=self.cfg.loop.receive,
+                          frozen_objects=frozen,
                           rx_buffer_bytes=self.rx_buffer,
                           rx_drop_count=self.drops.available, **rt.fields()))
         try:
             with gc_watch:
                 while not self.stop_event.is_set():
-                    deadline = rate.wait(wake)
+                    deadline = rate.wait(wake, idle)
                     woke = self.clock.now()
                     extra = FaultBit.OVERRUN if rate.lagging else FaultBit.NONE
                     if self._tx_failed:
@@ -207,7 +214,8 @@ class Daemon:
         finally:
             notify.stopping()
             self.send(self.core.zero_frame(self.clock.now()))
-            notifier.stop()
+            if notifier is not None:
+                notifier.stop()
             self._watch_drops()
             if self.recorder is not None:
                 self.recorder.stop()

@@ -7,10 +7,12 @@ settings (the policy at `priority - 1`), so that the receive thread started next
 them, and `raise_to_loop()` then lifts the calling thread to `priority`. Linux applies
 `sched_setscheduler(0, ...)` and `sched_setaffinity(0, ...)` to the calling thread only,
 and a new thread inherits its creator's policy, priority and affinity: that is how only
-the loop gets the top priority. What the kernel refuses (no CAP_SYS_NICE and an
-RLIMIT_RTPRIO below the priority; no CAP_IPC_LOCK and an RLIMIT_MEMLOCK below the
-process size; a core outside the allowed set) is reported, never raised: the daemon runs
-on with what it was granted. `restore()` puts the thread back as it was.
+the loop gets the top priority (when the loop reads the bus itself, `loop.receive:
+inline`, there is no receive thread, and the listener's priority is the loop's). What
+the kernel refuses (no CAP_SYS_NICE and an RLIMIT_RTPRIO below the priority; no
+CAP_IPC_LOCK and an RLIMIT_MEMLOCK below the process size; a core outside the allowed
+set) is reported, never raised: the daemon runs on with what it was granted. `restore()`
+puts the thread back as it was.
 """
 
 from __future__ import annotations
@@ -53,12 +55,15 @@ class Granted:
         """One line: every refused setting with the kernel's reason ('' when none)."""
         return "; ".join(f"{k} ({v})" for k, v in self.refused.items())
 
-    def raise_to_loop(self, cfg: RealtimeConfig) -> None:
-        """Lift the calling thread from the listener's priority to the loop's."""
+    def raise_to_loop(self, cfg: RealtimeConfig, receive_thread: bool = True) -> None:
+        """Lift the calling thread from the listener's priority to the loop's; without a
+        receive thread (the loop reads the bus itself) the listener is the loop."""
         if self.policy != "other" and "sched" not in self.refused:
             try:
                 os.sched_setscheduler(0, POLICIES[self.policy], os.sched_param(cfg.priority))
                 self.priority = cfg.priority
+                if not receive_thread:
+                    self.listener_priority = cfg.priority
             except OSError as exc:
                 self.refused["sched"] = _why(exc, "CAP_SYS_NICE or RLIMIT_RTPRIO")
 

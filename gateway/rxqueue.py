@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import socket
 import struct
+import threading
 import time
-from typing import Any
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import can
 
@@ -90,3 +92,59 @@ class DropWatch:
         new = max(0, now - self._base - self.total)
         self.total += new
         return new
+
+
+class RxErrors(Protocol):
+    """What `InlineReceiver` feeds: a listener that also counts receive errors."""
+
+    def on_message_received(self, msg: can.Message) -> None: ...
+
+    def bus_error(self, exc: Exception) -> None: ...
+
+
+class InlineReceiver:
+    """Reads the bus in the loop's own thread while the loop waits (`loop.receive: inline`).
+
+    With python-can's Notifier a frame passes two threads: the receive thread stores it
+    and wakes the loop, which then has to take the interpreter lock from it. Here the loop
+    blocks in the bus's `recv` itself until its next deadline or its input frame: a frame
+    is stored as it arrives and the cycle starts in the same thread, with no hand-over.
+    Frames that arrive during a cycle wait in the kernel's queue, stamped on arrival (their
+    age is counted: `queue_wait`), and are read before the next wait ends. `idle` is the
+    `RateKeeper.wait` hook.
+    """
+
+    # Frames read at once after the wait, at most: what came with the input frame (six
+    # frames a period here) is in the cycle, and a flood cannot hold the cycle back.
+    DRAIN_MAX = 32
+    ERROR_PAUSE_S = 0.01  # after a receive error: a bus that keeps raising is not spun on
+
+    def __init__(self, bus: can.BusABC, listener: RxErrors,
+                 remaining: Callable[[float], float]) -> None:
+        self.bus, self.listener, self.remaining = bus, listener, remaining
+
+    def idle(self, t: float, event: threading.Event | None) -> None:
+        """Store frames until scaled time `t` (`remaining(t)`: wall seconds left) or until
+        `event` is set; then the frames already queued, up to `DRAIN_MAX`."""
+        while event is None or not event.is_set():
+            left = self.remaining(t)
+            if left <= 0.0:
+                break
+            self._read(left)
+        for _ in range(self.DRAIN_MAX):
+            if not self._read(0.0):
+                break
+
+    def _read(self, timeout: float) -> bool:
+        """One frame (waiting at most `timeout` wall s) into the listener; False if none."""
+        try:
+            msg = self.bus.recv(timeout)
+        except (can.CanError, OSError, ValueError) as exc:
+            self.listener.bus_error(exc)
+            time.sleep(min(max(timeout, 0.0), self.ERROR_PAUSE_S))
+            return False
+        if msg is None:
+            return False
+        self.listener.on_message_received(msg)
+        return True
+

@@ -119,6 +119,10 @@ class RxListener(can.Listener):
 
     def on_error(self, exc: Exception) -> None:
         """python-can calls this when `recv` raises (e.g. the link went down)."""
+        self.bus_error(exc)
+        time.sleep(0.01)  # a bus that keeps raising must not spin the receive thread
+
+    def bus_error(self, exc: Exception) -> None:
+        """Count and log (rate limited) a receive error of the bus."""
         self.errors += 1
         self._rlog.warning("bus", "bus receive error", error=exc, count=self.errors)
-        time.sleep(0.01)  # a bus that keeps raising must not spin the receive thread

@@ -79,6 +79,10 @@ class ScaledClock:
         if delay > 0:
             time.sleep(delay)
 
+    def remaining(self, t: float) -> float:
+        """Wall seconds left until scaled time `t` (negative once it has passed)."""
+        return t * self.scale - (self._wall() - self._t0)
+
     def wait_until(self, event: threading.Event, t: float) -> bool:
         """Wait until `event` is set or scaled time `t`; True when the event was set."""
         delay = t * self.scale - (self._wall() - self._t0)
@@ -125,6 +129,9 @@ class FrameWake:
                 self.event.set()
 
 
+Idle = Callable[[float, "threading.Event | None"], None]
+
+
 class RateKeeper:
     """Wake at t0 + k * period (never drifting); count overruns and notice lagging.
 
@@ -138,14 +145,18 @@ class RateKeeper:
         self.next_t = clock.now() + period
         self.stats = RateStats()
 
-    def wait(self, wake: FrameWake | None = None) -> float:
+    def wait(self, wake: FrameWake | None = None, idle: Idle | None = None) -> float:
         """Sleep to the next deadline (with `wake`: to its frame, see `FrameWake`); return
-        the deadline (the cycle's nominal time)."""
+        the deadline (the cycle's nominal time). `idle(t, event)`, when given, is how the
+        loop passes the time: until scaled `t`, or until `event` is set (the loop reads
+        the bus itself meanwhile: `gateway.rxqueue.InlineReceiver`)."""
+        if idle is None:
+            idle = self._sleep
         if wake is None:
-            self.clock.sleep_until(self.next_t)
+            idle(self.next_t, None)
         else:
-            self.clock.sleep_until(self.next_t - wake.window)
-            self.clock.wait_until(wake.event, self.next_t + wake.window)
+            idle(self.next_t - wake.window, None)
+            idle(self.next_t + wake.window, wake.event)
         deadline = self.next_t
         late = self.clock.now() - deadline
         s = self.stats
@@ -162,6 +173,12 @@ class RateKeeper:
         if wake is not None:
             wake.arm(self.next_t - self.period / 2)
         return deadline
+
+    def _sleep(self, t: float, event: threading.Event | None) -> None:
+        if event is None:
+            self.clock.sleep_until(t)
+        else:
+            self.clock.wait_until(event, t)
 
     def shift(self, delta: float, limit: float) -> float:
         """Move the next deadlines by `delta` (clamped to +-`limit`); return the shift."""

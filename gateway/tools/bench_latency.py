@@ -219,6 +219,7 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str
     latency = _answered(cycles, echo.sent, core.period)
     return {"latency": _stats(latency), "echo": _stats(echo.ms[len(echo.ms) // 10:]),
             "stale_cycles": len(cycles) - len(latency), "plant": plant.kind,
+            "receive": cfg.loop.receive,
             "cycle": _stats(cycle_ms), "lateness": _stats(lateness), "realtime": granted,
             "cycles": stats.cycles, "overruns": stats.overruns, "skipped": stats.skipped,
             "solver_failures": core.counters.solver_failures,
@@ -248,8 +249,10 @@ def _answered(cycles: list[tuple[float, float]], sent: list[float],
 
 def _granted(gw_bus: can.BusABC, echo_tid: int) -> dict[str, Any]:
     """What the kernel gives the loop thread (the calling one) and the receive thread (the
-    notifier's thread on the gateway's bus, not the echo's)."""
+    notifier's thread on the gateway's bus, not the echo's; the loop itself when it reads
+    the bus, `loop.receive: inline`)."""
     out = realtime.current()
+    out["listener_policy"], out["listener_priority"] = out["policy"], out["priority"]
     for t in threading.enumerate():
         if t.native_id not in (None, echo_tid) and f'bus "{gw_bus.channel_info}"' in t.name:
             rx = realtime.current(t.native_id)

@@ -82,7 +82,9 @@ def test_hog_measures_with_and_without_the_real_time_settings() -> None:
     probe.start()
     probe.join()
     if ok[0]:  # permitted here: granted
-        assert (rt["policy"], rt["priority"], rt["listener_priority"]) == ("fifo", 40, 39)
+        # the packaged loop reads the bus itself (`loop.receive: inline`): no receive thread
+        assert out["receive"] == "inline"
+        assert (rt["policy"], rt["priority"], rt["listener_priority"]) == ("fifo", 40, 40)
         assert rt["memory_locked"]
     assert realtime.current() == before  # the calling thread is put back
 

@@ -144,3 +144,27 @@ def test_phase_follower_locks_follows_and_relocks_after_a_step() -> None:
     for k in range(200):
         seen = _follow(follower, rate, clock, 0.0081 + 1e-6 * k, 1)
     assert follower.relocks == 1 and seen[0] == pytest.approx(0.0005, abs=2e-5)
+
+
+def test_wait_passes_its_time_through_the_idle_hook() -> None:
+    """With `idle` (the loop reading the bus itself), the keeper's waits go through it: to
+    the window's start with no event, then to its end or the frame, as without."""
+    wake = FrameWake(WINDOW)
+    clock = StepClock(wake)
+    rate = RateKeeper(clock, PERIOD)
+    calls: list[tuple[float, bool]] = []
+
+    def idle(t: float, event: threading.Event | None) -> None:
+        calls.append((t, event is wake.event))
+        if event is None:
+            clock.sleep_until(t)
+        else:
+            clock.wait_until(event, t)
+
+    first = rate.wait(wake, idle)
+    clock.arrival = first + PERIOD - 0.0005  # the next cycle's frame, in its window
+    second = rate.wait(wake, idle)
+    assert calls == [(pytest.approx(first - WINDOW), False), (pytest.approx(first + WINDOW), True),
+                     (pytest.approx(second - WINDOW), False),
+                     (pytest.approx(second + WINDOW), True)]
+    assert clock.t == pytest.approx(second - 0.0005)  # the cycle starts at its frame

@@ -1,5 +1,6 @@
-"""Real-time settings: applied to the loop thread (the receive thread one priority below)
-when permitted, refused with one warning and a running daemon, restored after the run."""
+"""Real-time settings: applied to the loop thread (a receive thread one priority below;
+none when the loop reads the bus itself) when permitted, refused with one warning and a
+running daemon, restored after the run."""
 
 from __future__ import annotations
 
@@ -40,10 +41,12 @@ class _Tap:
 
     def __init__(self) -> None:
         self.seen: dict[str, Any] | None = None
+        self.thread = 0
 
     def record(self, msg: can.Message) -> None:
         if self.seen is None:
             self.seen = realtime.current()
+            self.thread = threading.get_native_id()
 
     def stop(self) -> None:
         pass
@@ -85,23 +88,30 @@ def _run(cfg: GatewayConfig, seconds: float = 0.6) -> tuple[list[dict[str, Any]]
 
 
 @pytest.mark.skipif(not _may_rt(), reason="SCHED_FIFO not permitted here")
+@pytest.mark.parametrize("receive", ["thread", "inline"])
 def test_settings_applied_in_the_loop_and_receive_threads(
-        caplog: pytest.LogCaptureFixture) -> None:
+        receive: str, caplog: pytest.LogCaptureFixture) -> None:
     core_id = min(os.sched_getaffinity(0))
     before = realtime.current()
     cfg = load_config()
-    cfg = replace(cfg, realtime=RealtimeConfig(policy="fifo", priority=23, cpus=(core_id,),
-                                               lock_memory=True, switch_interval_ms=1.0))
+    cfg = replace(cfg, loop=replace(cfg.loop, receive=receive),
+                  realtime=RealtimeConfig(policy="fifo", priority=23, cpus=(core_id,),
+                                          lock_memory=True, switch_interval_ms=1.0))
     with caplog.at_level("INFO", logger="quadgw.daemon"):
         loop_seen, tap, cycles = _run(cfg, 1.0)  # locking a large test process takes a while
     assert cycles > 5 and len(loop_seen) == cycles
     assert {(s["policy"], s["priority"]) for s in loop_seen} == {("fifo", 23)}
     assert all(s["cpus"] == [core_id] and s["memory_locked"] for s in loop_seen)
     assert tap.seen is not None
-    assert (tap.seen["policy"], tap.seen["priority"], tap.seen["cpus"]) == ("fifo", 22, [core_id])
+    rx_priority = 22 if receive == "thread" else 23  # inline: frames are read by the loop
+    assert (tap.seen["policy"], tap.seen["priority"], tap.seen["cpus"]) == (
+        "fifo", rx_priority, [core_id])
+    assert (tap.thread == threading.get_native_id()) is (receive == "inline")
     started = [r.getMessage() for r in caplog.records if r.getMessage().startswith("started")]
     assert len(started) == 1
-    assert f"sched=fifo:23 listener_sched=fifo:22 cpus={core_id} memory_locked=True" in started[0]
+    assert f"receive={receive} " in started[0]
+    assert (f"sched=fifo:23 listener_sched=fifo:{rx_priority} cpus={core_id} "
+            "memory_locked=True") in started[0]
     assert not [r for r in caplog.records if "not granted" in r.getMessage()]
     assert realtime.current() == before  # the calling thread is put back after the run
 

@@ -1,14 +1,25 @@
 """The receive-queue helpers on a real kernel socket (UDP on loopback: the size and drop
-count options are the socket layer's, the same for a raw CAN socket)."""
+count options are the socket layer's, the same for a raw CAN socket), and the loop's own
+reading of the bus (`InlineReceiver`) on a scripted bus and on python-can's virtual one."""
 
 from __future__ import annotations
 
 import socket
+import threading
+import time
+from typing import cast
 
 import can
 import pytest
 
-from gateway.rxqueue import DropWatch, dropped, enlarge, queue_wait, raw_socket
+from gateway.rxqueue import (
+    DropWatch,
+    InlineReceiver,
+    dropped,
+    enlarge,
+    queue_wait,
+    raw_socket,
+)
 
 
 def test_enlarge_reports_what_the_kernel_granted(udp_pair: tuple[socket.socket, ...]) -> None:
@@ -61,3 +72,122 @@ def test_a_socket_that_cannot_report_is_not_watched() -> None:
 def test_queue_wait_from_the_receive_timestamp(stamp: float, scale: float, wait: float) -> None:
     msg = can.Message(arbitration_id=0x200, data=bytes(8), timestamp=stamp)
     assert queue_wait(msg, scale, wall=1000.0) == pytest.approx(wait)
+
+
+class _ScriptBus:
+    """A bus whose `recv` returns scripted frames (or raises) and moves a fake clock: each
+    `(at, item)` is delivered when the wait reaches scaled time `at`."""
+
+    def __init__(self, script: list[tuple[float, object]]) -> None:
+        self.script = list(script)
+        self.t = 0.0
+        self.timeouts: list[float] = []
+
+    def remaining(self, t: float) -> float:
+        return t - self.t
+
+    def recv(self, timeout: float) -> can.Message | None:
+        self.timeouts.append(timeout)
+        if self.script and self.script[0][0] <= self.t + timeout:
+            at, item = self.script.pop(0)
+            self.t = max(self.t, at)
+            if isinstance(item, Exception):
+                raise item
+            assert isinstance(item, can.Message)
+            return item
+        self.t += timeout
+        return None
+
+
+class _Listener:
+    def __init__(self, wake: threading.Event | None = None, wake_id: int = -1) -> None:
+        self.got: list[tuple[float, int]] = []
+        self.errors: list[Exception] = []
+        self.wake, self.wake_id = wake, wake_id
+        self.bus: _ScriptBus | None = None
+
+    def on_message_received(self, msg: can.Message) -> None:
+        assert self.bus is not None
+        self.got.append((self.bus.t, msg.arbitration_id))
+        if self.wake is not None and msg.arbitration_id == self.wake_id:
+            self.wake.set()
+
+    def bus_error(self, exc: Exception) -> None:
+        self.errors.append(exc)
+
+
+def _msg(frame_id: int) -> can.Message:
+    return can.Message(arbitration_id=frame_id, data=bytes(8), is_extended_id=False)
+
+
+def _receiver(script: list[tuple[float, object]], wake: threading.Event | None = None,
+              wake_id: int = -1) -> tuple[InlineReceiver, _ScriptBus, _Listener]:
+    bus, listener = _ScriptBus(script), _Listener(wake, wake_id)
+    listener.bus = bus
+    return InlineReceiver(cast(can.BusABC, bus), listener, bus.remaining), bus, listener
+
+
+def test_inline_receiver_stores_frames_until_the_time() -> None:
+    rx, bus, listener = _receiver([(0.001, _msg(1)), (0.004, _msg(2)), (0.012, _msg(3))])
+    rx.idle(0.010, None)
+    assert listener.got == [(0.001, 1), (0.004, 2)]  # the third comes after the wait
+    assert bus.t == pytest.approx(0.010)
+    rx.idle(0.020, None)
+    assert listener.got[-1] == (0.012, 3)
+
+
+def test_inline_receiver_returns_on_the_input_frame_with_what_came_with_it() -> None:
+    wake = threading.Event()
+    rx, bus, listener = _receiver([(0.002, _msg(7)), (0.003, _msg(9)), (0.003, _msg(10)),
+                                   (0.005, _msg(11))], wake, wake_id=9)
+    rx.idle(0.010, wake)
+    # 9 sets the wake; 10 was already queued (read without waiting); 11 is left
+    assert listener.got == [(0.002, 7), (0.003, 9), (0.003, 10)]
+    assert bus.t == pytest.approx(0.003) and bus.timeouts[-1] == 0.0
+
+
+def test_inline_receiver_drain_is_bounded() -> None:
+    wake = threading.Event()
+    flood = [(0.001, _msg(9))] + [(0.001, _msg(5))] * (3 * InlineReceiver.DRAIN_MAX)
+    rx, _, listener = _receiver(flood, wake, wake_id=9)
+    rx.idle(0.010, wake)
+    assert len(listener.got) == 1 + InlineReceiver.DRAIN_MAX  # the cycle is not held back
+
+
+def test_inline_receiver_counts_errors_and_goes_on(monkeypatch: pytest.MonkeyPatch) -> None:
+    pauses: list[float] = []
+    monkeypatch.setattr("gateway.rxqueue.time.sleep", pauses.append)
+    rx, _, listener = _receiver([(0.001, can.CanOperationError("link down")),
+                                 (0.002, _msg(4))])
+    rx.idle(0.010, None)
+    assert [str(e) for e in listener.errors] == ["link down"]
+    assert listener.got == [(0.002, 4)]
+    assert pauses and 0.0 < pauses[0] <= InlineReceiver.ERROR_PAUSE_S
+
+
+def test_inline_receiver_on_a_virtual_bus() -> None:
+    channel = f"quadgw-test-inline-{time.monotonic_ns()}"
+    tx, bus = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual",
+                                                                     channel=channel)
+    try:
+        got: list[int] = []
+        wake = threading.Event()
+
+        class Store:
+            def on_message_received(self, msg: can.Message) -> None:
+                got.append(msg.arbitration_id)
+                if msg.arbitration_id == 0x200:
+                    wake.set()
+
+            def bus_error(self, exc: Exception) -> None:  # pragma: no cover - not raised
+                raise AssertionError(exc)
+
+        end = time.monotonic() + 5.0
+        rx = InlineReceiver(bus, Store(), lambda t: t - time.monotonic())
+        for frame_id in (0x100, 0x200, 0x210):
+            tx.send(_msg(frame_id))
+        rx.idle(end, wake)
+        assert got == [0x100, 0x200, 0x210] and time.monotonic() < end
+    finally:
+        tx.shutdown()
+        bus.shutdown()
