@@ -119,6 +119,18 @@ class Daemon:
         self.drops = DropWatch(sock)
         self._rlog = glog.RateLimitedLog(_LOG, cfg.logging.rate_limit_s)
 
+    @property
+    def receive(self) -> str:
+        """Who reads the bus: `inline` (the loop) or `thread` (python-can's Notifier).
+
+        `auto` is inline unless a trace is recorded: the trace's writer thread formats
+        frames while holding the interpreter lock, and a loop that reads every frame
+        itself would wait for it at each one (up to a switch interval) under a flood."""
+        mode = self.cfg.loop.receive
+        if mode == "auto":
+            return "inline" if self.recorder is None else "thread"
+        return mode
+
     def request_stop(self, *_: object) -> None:
         """Signal handler: finish the current cycle and shut down."""
         self.stop_event.set()
@@ -162,7 +174,7 @@ class Daemon:
                               lambda dec, now: wake.stored(now) if dec.name == WAKE_ON else None)
         rt = realtime.apply(self.cfg.realtime)  # a receive thread inherits these ...
         notifier, idle = None, None
-        if self.cfg.loop.receive == "inline":  # ... or the loop reads the bus itself
+        if self.receive == "inline":  # ... or the loop reads the bus itself
             idle = InlineReceiver(self.bus, listener, self.clock.remaining).idle
         else:
             notifier = can.Notifier(self.bus, [listener], timeout=0.05)
@@ -182,7 +194,7 @@ class Daemon:
         notify.ready()
         _LOG.info(glog.kv("started", interface=self.cfg.bus.interface,
                           channel=self.cfg.bus.channel, time_scale=self.clock.scale,
-                          controller=self.cfg.controller.kind, receive=self.cfg.loop.receive,
+                          controller=self.cfg.controller.kind, receive=self.receive,
                           frozen_objects=frozen,
                           rx_buffer_bytes=self.rx_buffer,
                           rx_drop_count=self.drops.available, **rt.fields()))

@@ -114,8 +114,9 @@ class InlineReceiver:
     `RateKeeper.wait` hook.
     """
 
-    # Frames read at once after the wait, at most: what came with the input frame (six
-    # frames a period here) is in the cycle, and a flood cannot hold the cycle back.
+    # Frames read at once after the input frame, at most (and only until the wait's end):
+    # what came with it (six frames a period here) is in the cycle, and a flood cannot
+    # hold the cycle back.
     DRAIN_MAX = 32
     ERROR_PAUSE_S = 0.01  # after a receive error: a bus that keeps raising is not spun on
 
@@ -125,14 +126,15 @@ class InlineReceiver:
 
     def idle(self, t: float, event: threading.Event | None) -> None:
         """Store frames until scaled time `t` (`remaining(t)`: wall seconds left) or until
-        `event` is set; then the frames already queued, up to `DRAIN_MAX`."""
+        `event` is set; then the frames already queued, up to `DRAIN_MAX` and while `t`
+        has not passed."""
         while event is None or not event.is_set():
             left = self.remaining(t)
             if left <= 0.0:
-                break
+                return
             self._read(left)
         for _ in range(self.DRAIN_MAX):
-            if not self._read(0.0):
+            if self.remaining(t) <= 0.0 or not self._read(0.0):
                 break
 
     def _read(self, timeout: float) -> bool:

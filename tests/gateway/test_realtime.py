@@ -191,3 +191,21 @@ def test_refused_by_the_kernel_without_the_permission() -> None:
 def test_restore_without_apply_and_set_thread() -> None:
     realtime.Granted().restore()  # nothing saved: nothing to undo
     assert realtime.set_thread("other", 0)
+
+
+@pytest.mark.parametrize(("receive", "recorder", "resolved"), [
+    ("auto", False, "inline"), ("auto", True, "thread"),  # a trace's writer: the Notifier
+    ("inline", True, "inline"), ("thread", False, "thread")])
+def test_who_reads_the_bus(receive: str, recorder: bool, resolved: str) -> None:
+    cfg = load_config()
+    cfg = replace(cfg, loop=replace(cfg.loop, receive=receive),
+                  controller=replace(cfg.controller, kind="passive"))
+    codec = Codec()
+    core = build_core(cfg, codec, LatestValueStore(RxChecker(codec)),
+                      load_scenario("zebra-bump").route)
+    bus = can.Bus(interface="virtual", channel=f"quadgw-test-receive-{os.getpid()}")
+    try:
+        daemon = Daemon(cfg, core, bus, ScaledClock(), recorder=_Tap() if recorder else None)
+        assert daemon.receive == resolved
+    finally:
+        bus.shutdown()

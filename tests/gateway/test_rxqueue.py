@@ -78,9 +78,10 @@ class _ScriptBus:
     """A bus whose `recv` returns scripted frames (or raises) and moves a fake clock: each
     `(at, item)` is delivered when the wait reaches scaled time `at`."""
 
-    def __init__(self, script: list[tuple[float, object]]) -> None:
+    def __init__(self, script: list[tuple[float, object]], cost: float = 0.0) -> None:
         self.script = list(script)
         self.t = 0.0
+        self.cost = cost  # time each frame delivered takes (a slow host, a busy interpreter)
         self.timeouts: list[float] = []
 
     def remaining(self, t: float) -> float:
@@ -90,7 +91,7 @@ class _ScriptBus:
         self.timeouts.append(timeout)
         if self.script and self.script[0][0] <= self.t + timeout:
             at, item = self.script.pop(0)
-            self.t = max(self.t, at)
+            self.t = max(self.t, at) + self.cost
             if isinstance(item, Exception):
                 raise item
             assert isinstance(item, can.Message)
@@ -121,8 +122,9 @@ def _msg(frame_id: int) -> can.Message:
 
 
 def _receiver(script: list[tuple[float, object]], wake: threading.Event | None = None,
-              wake_id: int = -1) -> tuple[InlineReceiver, _ScriptBus, _Listener]:
-    bus, listener = _ScriptBus(script), _Listener(wake, wake_id)
+              wake_id: int = -1, cost: float = 0.0
+              ) -> tuple[InlineReceiver, _ScriptBus, _Listener]:
+    bus, listener = _ScriptBus(script, cost), _Listener(wake, wake_id)
     listener.bus = bus
     return InlineReceiver(cast(can.BusABC, bus), listener, bus.remaining), bus, listener
 
@@ -152,6 +154,16 @@ def test_inline_receiver_drain_is_bounded() -> None:
     rx, _, listener = _receiver(flood, wake, wake_id=9)
     rx.idle(0.010, wake)
     assert len(listener.got) == 1 + InlineReceiver.DRAIN_MAX  # the cycle is not held back
+
+
+def test_inline_receiver_drain_ends_with_the_wait() -> None:
+    """Frames that each take 1 ms to read (a flood on a slow host): the reading after the
+    input frame stops at the wait's end, not at the frame count."""
+    wake = threading.Event()
+    flood = [(0.001, _msg(9))] + [(0.001, _msg(5))] * (3 * InlineReceiver.DRAIN_MAX)
+    rx, bus, listener = _receiver(flood, wake, wake_id=9, cost=0.001)
+    rx.idle(0.010, wake)
+    assert bus.t == pytest.approx(0.010) and len(listener.got) == 9
 
 
 def test_inline_receiver_counts_errors_and_goes_on(monkeypatch: pytest.MonkeyPatch) -> None:
