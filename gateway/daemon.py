@@ -4,7 +4,8 @@ The control loop runs on monotonic deadlines (scaled by `loop.time_scale`), call
 `GatewayCore.cycle` and sends its frames right after the solve. Between cycles it reads
 the bus itself into the latest-value store (`loop.receive: inline`,
 `gateway.rxqueue.InlineReceiver`: a frame and the cycle it starts in one thread), or
-python-can's Notifier thread does (`thread`). With `loop.phase_align` the deadlines are
+python-can's Notifier thread does (`thread`); `auto`, the default, is inline unless a
+trace is recorded (`Daemon.receive`). With `loop.phase_align` the deadlines are
 placed `phase_margin_ms` after the wheel-speed frames' arrival and follow that phase
 slowly (at most 1 % of a period per cycle), so the inputs are fresh when the cycle starts
 and the sensor node's clock may drift against ours without a cycle slip; a step of the

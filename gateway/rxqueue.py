@@ -1,8 +1,9 @@
 """The kernel's receive queue of a SocketCAN socket: its size, and the frames it dropped.
 
-python-can reads a raw CAN socket in its Notifier thread. When that thread falls behind
-(a flood of foreign frames, a slow machine, a long solve holding the interpreter), frames
-wait in the socket's kernel queue; once the queue is full the kernel drops the newest ones
+The daemon reads a raw CAN socket in its loop thread between cycles (`InlineReceiver`) or
+in python-can's Notifier thread. When reading falls behind (a flood of foreign frames, a
+slow machine, a long solve holding the interpreter), frames wait in the socket's kernel
+queue; once the queue is full the kernel drops the newest ones
 and counts them. The daemon asks for a larger queue at start-up and reads that count, so a
 frame lost before the gateway could check it is counted and logged, not silent.
 """
@@ -149,4 +150,3 @@ class InlineReceiver:
             return False
         self.listener.on_message_received(msg)
         return True
-
