@@ -38,7 +38,7 @@ class LoopConfig:
     phase_align: bool = True
     phase_margin_ms: float = field(default=0.5, metadata=rng(0.0, 9.0))
     wake_window_ms: float = field(default=2.0, metadata=rng(0.0, 4.0))
-    receive: str = field(default="auto", metadata={"choices": ("auto", "inline", "thread")})
+    receive: str = field(default="inline", metadata={"choices": ("inline", "thread")})
 
 
 @dataclass(frozen=True)

@@ -4,8 +4,7 @@ The control loop runs on monotonic deadlines (scaled by `loop.time_scale`), call
 `GatewayCore.cycle` and sends its frames right after the solve. Between cycles it reads
 the bus itself into the latest-value store (`loop.receive: inline`,
 `gateway.rxqueue.InlineReceiver`: a frame and the cycle it starts in one thread), or
-python-can's Notifier thread does (`thread`); `auto`, the default, is inline unless a
-trace is recorded (`Daemon.receive`). With `loop.phase_align` the deadlines are
+python-can's Notifier thread does (`thread`). With `loop.phase_align` the deadlines are
 placed `phase_margin_ms` after the wheel-speed frames' arrival and follow that phase
 slowly (at most 1 % of a period per cycle), so the inputs are fresh when the cycle starts
 and the sensor node's clock may drift against ours without a cycle slip; a step of the
@@ -122,15 +121,8 @@ class Daemon:
 
     @property
     def receive(self) -> str:
-        """Who reads the bus: `inline` (the loop) or `thread` (python-can's Notifier).
-
-        `auto` is inline unless a trace is recorded: the trace's writer thread formats
-        frames while holding the interpreter lock, and a loop that reads every frame
-        itself would wait for it at each one (up to a switch interval) under a flood."""
-        mode = self.cfg.loop.receive
-        if mode == "auto":
-            return "inline" if self.recorder is None else "thread"
-        return mode
+        """Who reads the bus: `inline` (the loop) or `thread` (python-can's Notifier)."""
+        return self.cfg.loop.receive
 
     def request_stop(self, *_: object) -> None:
         """Signal handler: finish the current cycle and shut down."""

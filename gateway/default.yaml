@@ -15,9 +15,8 @@ loop:
   wake_window_ms: 2.0     # with phase_align: a cycle starts when its wheel-speed frame is stored,
                           # at most this long before its deadline and, while the frame is late, after it
                           # (scaled ms; 0: on the deadline)
-  receive: auto           # inline: the loop reads the bus itself between cycles (one thread);
-                          # thread: python-can's Notifier thread stores frames beside the loop;
-                          # auto: inline, or thread while a trace's writer thread runs
+  receive: inline         # inline: the loop reads the bus itself between cycles (one thread);
+                          # thread: python-can's Notifier thread stores frames beside the loop
 
 safety:
   corr_max_nm: 15.0       # absolute limit of the torque correction at the motor, N m

@@ -194,12 +194,13 @@ def test_restore_without_apply_and_set_thread() -> None:
 
 
 @pytest.mark.parametrize(("receive", "recorder", "resolved"), [
-    ("auto", False, "inline"), ("auto", True, "thread"),  # a trace's writer: the Notifier
-    ("inline", True, "inline"), ("thread", False, "thread")])
-def test_who_reads_the_bus(receive: str, recorder: bool, resolved: str) -> None:
+    (None, False, "inline"), (None, True, "inline"),  # the packaged default
+    ("inline", True, "inline"), ("thread", False, "thread"), ("thread", True, "thread")])
+def test_who_reads_the_bus(receive: str | None, recorder: bool, resolved: str) -> None:
     cfg = load_config()
-    cfg = replace(cfg, loop=replace(cfg.loop, receive=receive),
-                  controller=replace(cfg.controller, kind="passive"))
+    if receive is not None:
+        cfg = replace(cfg, loop=replace(cfg.loop, receive=receive))
+    cfg = replace(cfg, controller=replace(cfg.controller, kind="passive"))
     codec = Codec()
     core = build_core(cfg, codec, LatestValueStore(RxChecker(codec)),
                       load_scenario("zebra-bump").route)
