@@ -16,7 +16,7 @@ from gateway.config import load_config
 from gateway.controller import NmpcController, TwistObserver
 from gateway.core import ControlOutput
 from gateway.estimator import Estimate
-from gateway.tools.lockstep import run_lockstep
+from gateway.tools.lockstep import LOCKSTEP_BUDGET_MS, run_lockstep
 from nmpc.model import ModelParams
 from sim import vehicle as veh
 from sim.params import load_params
@@ -88,8 +88,11 @@ def test_observer_tracks_the_plants_twist_while_the_nmpc_crosses_the_lash() -> N
     errs = {}
     for gains in ((20.0, 0.5), (0.0, 0.0)):
         # an NMPC that takes the drivetrain across its lash again and again (the speed
-        # term on, no lash-zone rate term), so the observer is tested where it is hardest
-        nmpc = replace(base.controller.nmpc, q_speed=1000.0, lash_rate_weight=0.0)
+        # term on, no lash-zone rate term), so the observer is tested where it is hardest;
+        # no wall-clock budget, as lockstep lifts it for the controllers it builds (a solve
+        # over budget on a busy host would change the run)
+        nmpc = replace(base.controller.nmpc, q_speed=1000.0, lash_rate_weight=0.0,
+                       budget_ms=LOCKSTEP_BUDGET_MS)
         cfg = replace(base, controller=replace(base.controller, model=LASH, nmpc=nmpc,
                                                twist_gain_rate=gains[0], twist_gain=gains[1]))
         ctrl = make_controller(cfg, 0.01)
