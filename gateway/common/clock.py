@@ -73,19 +73,19 @@ class ScaledClock:
         """Scaled seconds since start."""
         return (self._wall() - self._t0) / self.scale
 
-    def sleep_until(self, t: float) -> None:
-        """Sleep until scaled time `t` (returns at once if it has passed)."""
-        delay = t * self.scale - (self._wall() - self._t0)
-        if delay > 0:
-            time.sleep(delay)
-
     def remaining(self, t: float) -> float:
         """Wall seconds left until scaled time `t` (negative once it has passed)."""
         return t * self.scale - (self._wall() - self._t0)
 
+    def sleep_until(self, t: float) -> None:
+        """Sleep until scaled time `t` (returns at once if it has passed)."""
+        delay = self.remaining(t)
+        if delay > 0:
+            time.sleep(delay)
+
     def wait_until(self, event: threading.Event, t: float) -> bool:
         """Wait until `event` is set or scaled time `t`; True when the event was set."""
-        delay = t * self.scale - (self._wall() - self._t0)
+        delay = self.remaining(t)
         return event.wait(delay) if delay > 0 else event.is_set()
 
 
