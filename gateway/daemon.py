@@ -119,11 +119,6 @@ class Daemon:
         self.drops = DropWatch(sock)
         self._rlog = glog.RateLimitedLog(_LOG, cfg.logging.rate_limit_s)
 
-    @property
-    def receive(self) -> str:
-        """Who reads the bus: `inline` (the loop) or `thread` (python-can's Notifier)."""
-        return self.cfg.loop.receive
-
     def request_stop(self, *_: object) -> None:
         """Signal handler: finish the current cycle and shut down."""
         self.stop_event.set()
@@ -167,7 +162,7 @@ class Daemon:
                               lambda dec, now: wake.stored(now) if dec.name == WAKE_ON else None)
         rt = realtime.apply(self.cfg.realtime)  # a receive thread inherits these ...
         notifier, idle = None, None
-        if self.receive == "inline":  # ... or the loop reads the bus itself
+        if self.cfg.loop.receive == "inline":  # ... or the loop reads the bus itself
             idle = InlineReceiver(self.bus, listener, self.clock.remaining).idle
         else:
             notifier = can.Notifier(self.bus, [listener], timeout=0.05)
@@ -187,7 +182,7 @@ class Daemon:
         notify.ready()
         _LOG.info(glog.kv("started", interface=self.cfg.bus.interface,
                           channel=self.cfg.bus.channel, time_scale=self.clock.scale,
-                          controller=self.cfg.controller.kind, receive=self.receive,
+                          controller=self.cfg.controller.kind, receive=self.cfg.loop.receive,
                           frozen_objects=frozen,
                           rx_buffer_bytes=self.rx_buffer,
                           rx_drop_count=self.drops.available, **rt.fields()))

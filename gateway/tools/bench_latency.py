@@ -210,7 +210,6 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str
             last[:] = [t]
 
         daemon = Daemon(cfg, core, gw_bus, ScaledClock(1.0), on_cycle=observe)
-        receive = daemon.receive
         try:
             daemon.run(duration)
         finally:
@@ -220,7 +219,7 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str
     latency = _answered(cycles, echo.sent, core.period)
     return {"latency": _stats(latency), "echo": _stats(echo.ms[len(echo.ms) // 10:]),
             "stale_cycles": len(cycles) - len(latency), "plant": plant.kind,
-            "receive": receive,
+            "receive": cfg.loop.receive,
             "cycle": _stats(cycle_ms), "lateness": _stats(lateness), "realtime": granted,
             "cycles": stats.cycles, "overruns": stats.overruns, "skipped": stats.skipped,
             "solver_failures": core.counters.solver_failures,

@@ -12,6 +12,7 @@ import os
 import resource
 import threading
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import can
@@ -21,6 +22,7 @@ from gateway import realtime
 from gateway.assemble import build_core
 from gateway.common.clock import ScaledClock
 from gateway.common.codec import Codec, RxChecker
+from gateway.common.schema import ConfigError
 from gateway.config import GatewayConfig, RealtimeConfig, load_config
 from gateway.daemon import CycleTiming, Daemon
 from gateway.store import LatestValueStore
@@ -123,6 +125,10 @@ def test_defaults_keep_normal_scheduling(caplog: pytest.LogCaptureFixture) -> No
     assert {(s["policy"], s["priority"]) for s in loop_seen} == {(before["policy"],
                                                                  before["priority"])}
     assert tap.seen is not None and tap.seen["policy"] == before["policy"]
+    # the packaged loop reads the bus itself, a trace recorder there or not
+    assert tap.thread == threading.get_native_id()
+    assert [r for r in caplog.records if r.getMessage().startswith("started")
+            and " receive=inline " in r.getMessage()]
     assert not [r for r in caplog.records if "not granted" in r.getMessage()]
 
 
@@ -193,20 +199,17 @@ def test_restore_without_apply_and_set_thread() -> None:
     assert realtime.set_thread("other", 0)
 
 
-@pytest.mark.parametrize(("receive", "recorder", "resolved"), [
-    (None, False, "inline"), (None, True, "inline"),  # the packaged default
-    ("inline", True, "inline"), ("thread", False, "thread"), ("thread", True, "thread")])
-def test_who_reads_the_bus(receive: str | None, recorder: bool, resolved: str) -> None:
-    cfg = load_config()
-    if receive is not None:
-        cfg = replace(cfg, loop=replace(cfg.loop, receive=receive))
-    cfg = replace(cfg, controller=replace(cfg.controller, kind="passive"))
-    codec = Codec()
-    core = build_core(cfg, codec, LatestValueStore(RxChecker(codec)),
-                      load_scenario("zebra-bump").route)
-    bus = can.Bus(interface="virtual", channel=f"quadgw-test-receive-{os.getpid()}")
-    try:
-        daemon = Daemon(cfg, core, bus, ScaledClock(), recorder=_Tap() if recorder else None)
-        assert daemon.receive == resolved
-    finally:
-        bus.shutdown()
+@pytest.mark.parametrize(("text", "receive"), [
+    ("{}\n", "inline"),  # the packaged default, with a trace or without
+    ("loop: {receive: inline}\n", "inline"), ("loop: {receive: thread}\n", "thread")])
+def test_who_reads_the_bus(tmp_path: Path, text: str, receive: str) -> None:
+    path = tmp_path / "gateway.yaml"
+    path.write_text(text)
+    assert load_config(path).loop.receive == receive
+
+
+def test_who_reads_the_bus_is_checked(tmp_path: Path) -> None:
+    path = tmp_path / "gateway.yaml"
+    path.write_text("loop: {receive: notifier}\n")
+    with pytest.raises(ConfigError, match=r"loop\.receive"):
+        load_config(path)
