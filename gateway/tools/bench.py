@@ -3,8 +3,9 @@
 - solver: the RTI step against a full ipopt solve of the same OCPs, on the states,
   previews and torque histories of a closed-loop zebra-bump run (nmpc.bench).
 - sim: real-time factors of the plant alone and of the lockstep closed loop (passive and
-  NMPC), each timed in the same run, and their ratio; per lockstep cycle the gateway's,
-  the plant's and the NMPC's share of the wall time.
+  NMPC, in turn, the median of `--repeat` runs each), timed in the same run, and their
+  ratio; per lockstep cycle the gateway's, the plant's and the NMPC's share of the wall
+  time.
 - survey: route maps surveyed from simulated passive laps against the true roads
   (gateway.tools.survey_bench).
 - latency: the daemon in real time against the real-time plant in a process of its own:
@@ -80,25 +81,39 @@ def _around_event(cases: list[tuple[Any, ...]], n: int) -> list[tuple[Any, ...]]
     return cases[start:start + n]
 
 
-def bench_sim(cfg: GatewayConfig, scenario: str = "zebra-bump") -> dict[str, Any]:
+def bench_sim(cfg: GatewayConfig, scenario: str = "zebra-bump",
+              repeat: int = 3) -> dict[str, Any]:
     """Real-time factors: plant alone, lockstep passive, lockstep NMPC (same run), with
     each lockstep run's ms per cycle in the gateway (receive checks and cycle), in the
-    plant (its step and the bus: the rest of the wall time) and in the NMPC's solve."""
-    from gateway.tools.lockstep import run_lockstep
+    plant (its step and the bus: the rest of the wall time) and in the NMPC's solve.
+
+    The lockstep runs are repeated `repeat` times, passive and NMPC in turn, and the run
+    of median wall time of each kind is reported (with every run's real-time factor): on
+    a shared host one run's figure moves by a tenth from one minute to the next."""
+    from gateway.tools.lockstep import LockstepResult, run_lockstep
     from sim.bench import bench_plant
     from sim.params import load_params
     from sim.scenario import load_scenario
 
+    if repeat < 1:
+        raise ValueError(f"repeat must be at least 1, got {repeat}")
     plant = bench_plant(scenario)
     sc, params = load_scenario(scenario), load_params()
-    out: dict[str, Any] = {"scenario": scenario, "plant": plant}
-    for kind in ("passive", "nmpc"):
-        c = replace(cfg, controller=replace(cfg.controller, kind=kind))
+    out: dict[str, Any] = {"scenario": scenario, "plant": plant, "repeat": repeat}
+    kinds = {kind: replace(cfg, controller=replace(cfg.controller, kind=kind))
+             for kind in ("passive", "nmpc")}
+    for c in kinds.values():
         run_lockstep(c, sc, params, duration=0.5)  # warm-up: build and load the solver
-        run = run_lockstep(c, sc, params)
+    runs: dict[str, list[LockstepResult]] = {kind: [] for kind in kinds}
+    for _ in range(repeat):
+        for kind, c in kinds.items():
+            runs[kind].append(run_lockstep(c, sc, params))
+    for kind, done in runs.items():
+        run = sorted(done, key=lambda r: r.wall_s)[(len(done) - 1) // 2]
         n = max(len(run.records), 1)
         out[f"lockstep_{kind}"] = {
             "realtime_factor": run.realtime_factor, "sim_s": run.sim_s, "wall_s": run.wall_s,
+            "realtime_factor_runs": [r.realtime_factor for r in done],
             # the gateway: its receive checks and its cycle; the rest of the wall time is
             # the plant's step and the lockstep bus; the NMPC's part of the gateway's
             "gateway_ms_per_cycle": 1e3 * run.gateway_wall_s / n,
@@ -139,6 +154,9 @@ def add_subparser(sub: Any) -> None:
                    help="identify: the online identification on a looped zebra-bump run "
                         "of a 120 ms plant, against the NMPC with the right delay")
     p.add_argument("--laps", type=int, default=4, help="identify --online: laps (default 4)")
+    p.add_argument("--repeat", type=int, default=3, metavar="N",
+                   help="sim: lockstep runs of each kind, passive and NMPC in turn; the "
+                        "median is reported (default 3)")
     p.set_defaults(func=_run)
 
 
@@ -150,7 +168,10 @@ def _run(args: argparse.Namespace) -> int:
     if args.what == "solver":
         out = bench_solver(cfg, max_cases=args.max_cases)
     elif args.what == "sim":
-        out = bench_sim(cfg)
+        if args.repeat < 1:
+            print("quadgw bench: --repeat needs N >= 1", file=sys.stderr)
+            return 2
+        out = bench_sim(cfg, repeat=args.repeat)
     elif args.what == "survey":
         from gateway.tools.survey_bench import bench_survey
 

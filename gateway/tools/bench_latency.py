@@ -15,9 +15,12 @@ with one frame) measures the floor Python and the bus set from the same stamp
 (`ratio_p99`: gateway p99 over echo p99). A cycle with no wheel-speed frame sent in the
 period before it (the plant resets between laps) had no new input to answer: it is
 counted in `stale_cycles`, not in `latency`. `cycle` is the part the gateway's own cycle
-takes (from its wake to its torque frame sent): what is left of `latency` is the wait for
-the receive thread and the wake. `--hog N` runs N CPU-bound processes throughout and
-measures the daemon with its real-time settings on (`latency`) and off (`latency_no_rt`).
+takes (from its wake to its torque frame sent); `input_wait` how long that last input
+frame waited between its receive stamp and the gateway reading it (the kernel's delivery,
+the wake of the reading thread, the frames read before it): `latency` is `input_wait`,
+then the rest of the reading and the wake, then `cycle`. `--hog N` runs N CPU-bound
+processes throughout and measures the daemon with its real-time settings on (`latency`)
+and off (`latency_no_rt`).
 """
 
 from __future__ import annotations
@@ -190,7 +193,7 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str
     cycle_ms: list[float] = []
     last: list[CycleTiming] = []
     granted: dict[str, Any] = {}
-    cycles: list[tuple[float, float]] = []  # (deadline on the wall clock, latency ms)
+    cycles: list[tuple[float, float, float]] = []  # (wall-clock deadline, latency, input wait ms)
 
     with _Plant(scenario, reads) as plant:
         echo_bus = plant.bus()
@@ -199,10 +202,12 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str
         gw_bus = plant.bus(gateway=True)
 
         def observe(t: CycleTiming) -> None:
-            rx = [s.rx_time for n in INPUTS if (s := store.get(n)) is not None]
+            rx = [s for n in INPUTS if (s := store.get(n)) is not None]
             if len(rx) == len(INPUTS) and t.done > 1.0:
+                used = max(rx, key=lambda s: s.rx_time)  # the last input frame it used
                 cycles.append((time.time() - (t.done - t.deadline),
-                               1e3 * (t.sent - max(rx))))
+                               1e3 * (t.sent - used.rx_time),
+                               1e3 * (used.read_time - used.rx_time)))
                 lateness.append(1e3 * max(t.woke - t.deadline, 0.0))
                 cycle_ms.append(1e3 * (t.sent - t.woke))
                 if not granted:
@@ -216,8 +221,10 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str
             echo_notifier.stop()
             echo_bus.shutdown()
     stats = last[0].stats if last else RateStats()
-    latency = _answered(cycles, echo.sent, core.period)
+    fresh = _fresh(cycles, echo.sent, core.period)
+    latency = [c[1] for c in fresh]
     return {"latency": _stats(latency), "echo": _stats(echo.ms[len(echo.ms) // 10:]),
+            "input_wait": _stats([c[2] for c in fresh]),
             "stale_cycles": len(cycles) - len(latency), "plant": plant.kind,
             "receive": cfg.loop.receive,
             "cycle": _stats(cycle_ms), "lateness": _stats(lateness), "realtime": granted,
@@ -233,17 +240,17 @@ class _NotEcho(logging.Filter):
         return f"id=0x{ECHO_ID:X}" not in record.getMessage()
 
 
-def _answered(cycles: list[tuple[float, float]], sent: list[float],
-              period: float) -> list[float]:
-    """The latencies (ms) of the cycles `(deadline, latency)` that had a wheel-speed frame
+def _fresh(cycles: list[tuple[float, float, float]], sent: list[float],
+           period: float) -> list[tuple[float, float, float]]:
+    """The cycles `(deadline, latency ms, input wait ms)` that had a wheel-speed frame
     sent in the period before their deadline: a cycle without one (the plant resetting
     between laps) had no new input to answer, and is left out."""
     stamps = np.sort(np.asarray(sent, dtype=float))
     out = []
-    for deadline, ms in cycles:
-        i = int(np.searchsorted(stamps, deadline, side="right"))
-        if i and stamps[i - 1] > deadline - period:
-            out.append(ms)
+    for c in cycles:
+        i = int(np.searchsorted(stamps, c[0], side="right"))
+        if i and stamps[i - 1] > c[0] - period:
+            out.append(c)
     return out
 
 
@@ -300,7 +307,7 @@ def bench_latency(cfg: GatewayConfig, duration: float = 10.0, scenario: str = "z
                 out = _latency_run(replace(cfg, realtime=on), duration, scenario)
                 off = _latency_run(replace(cfg, realtime=RealtimeConfig()), duration, scenario)
             out.update({"latency_no_rt": off["latency"], "echo_no_rt": off["echo"],
-                        "cycle_no_rt": off["cycle"],
+                        "cycle_no_rt": off["cycle"], "input_wait_no_rt": off["input_wait"],
                         "lateness_no_rt": off["lateness"], "realtime_no_rt": off["realtime"],
                         "stale_cycles_no_rt": off["stale_cycles"],
                         "hog": hog})

@@ -14,7 +14,7 @@ import pytest
 from gateway import realtime
 from gateway.cli import main
 from gateway.config import load_config
-from gateway.tools.bench_latency import _answered, bench_latency
+from gateway.tools.bench_latency import _fresh, bench_latency
 
 KEYS = ("p50_ms", "p99_ms", "max_ms", "median_ms")
 
@@ -35,6 +35,9 @@ def test_latency_beside_the_echo() -> None:
     _check_stats(out["latency"])
     _check_stats(out["echo"])
     _check_stats(out["cycle"])  # the cycle's own part of the latency
+    # the last input frame's wait to be read: a part of the latency, before the cycle
+    _check_stats(out["input_wait"])
+    assert out["input_wait"]["p50_ms"] < out["latency"]["p50_ms"]
     assert out["ratio_p99"] == pytest.approx(out["latency"]["p99_ms"] / out["echo"]["p99_ms"])
     assert out["cycles"] > 100 and "latency_no_rt" not in out
     assert 0 <= out["stale_cycles"] < out["cycles"] / 10  # the plant sent all along
@@ -71,7 +74,7 @@ def test_without_a_multicast_bus_the_plant_runs_as_a_thread(
 def test_hog_measures_with_and_without_the_real_time_settings() -> None:
     before = realtime.current()
     out = bench_latency(_passive(), duration=1.6, hog=1)
-    for key in ("latency", "latency_no_rt", "echo", "echo_no_rt"):
+    for key in ("latency", "latency_no_rt", "echo", "echo_no_rt", "input_wait", "input_wait_no_rt"):
         _check_stats(out[key])
     assert out["hog"] == 1 and math.isfinite(out["ratio_p99"])
     assert 0 <= out["stale_cycles_no_rt"] < out["cycles"] / 10
@@ -119,6 +122,7 @@ def _cpu_s(pid: int) -> float:
 
 def test_cycles_without_a_new_frame_are_left_out() -> None:
     sent = [0.0005, 0.0105, 0.0205, 0.0905]  # a pause (the plant's lap reset) after 0.0205
-    cycles = [(0.001, 1.0), (0.011, 2.0), (0.021, 3.0), (0.031, 13.0), (0.041, 23.0),
-              (0.091, 4.0), (0.0, 9.0)]
-    assert _answered(cycles, sent, 0.01) == [1.0, 2.0, 3.0, 4.0]
+    cycles = [(0.001, 1.0, 0.1), (0.011, 2.0, 0.2), (0.021, 3.0, 0.3), (0.031, 13.0, 1.3),
+              (0.041, 23.0, 2.3), (0.091, 4.0, 0.4), (0.0, 9.0, 0.9)]
+    assert _fresh(cycles, sent, 0.01) == [(0.001, 1.0, 0.1), (0.011, 2.0, 0.2),
+                                           (0.021, 3.0, 0.3), (0.091, 4.0, 0.4)]
