@@ -15,7 +15,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import can
 
@@ -25,8 +25,7 @@ from gateway.common.log import RateLimitedLog
 _LOG = logging.getLogger("quadgw.rx")
 
 
-@dataclass(frozen=True)
-class Sample:
+class Sample(NamedTuple):
     """The last good value of a message, when it arrived and when the listener stored it
     (scaled time; the two differ by the time the frame waited in the receive queue)."""
 

@@ -20,7 +20,7 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, cast
+from typing import Literal, NamedTuple, cast
 
 import can
 import cantools.database
@@ -56,9 +56,9 @@ class FrameError(enum.Enum):
 UNCONFIRMED_DETAIL = "unconfirmed: held until the next frame agrees"
 
 
-@dataclass(frozen=True)
-class Decoded:
-    """A frame that passed every check: physical signal values by name."""
+class Decoded(NamedTuple):
+    """A frame that passed every check: physical signal values by name (a named tuple:
+    immutable, and built for every frame received at half a frozen dataclass's cost)."""
 
     name: str
     values: Mapping[str, float]

@@ -61,23 +61,30 @@ class LockstepBus(can.BusABC):
     """One node's end of the lockstep's in-process bus: the python-can virtual bus's
     semantics (each frame to every other node, and to the sender with
     `receive_own_messages`, in send order, timestamps kept, `is_rx` set) without its
-    locks and deep copies. Not thread-safe: lockstep runs in one thread."""
+    locks and deep copies (`hand_over`: none for the last receiver either). Not
+    thread-safe: lockstep runs in one thread."""
 
     def __init__(self, channel: str, nodes: list[LockstepBus],
-                 receive_own_messages: bool = False) -> None:
+                 receive_own_messages: bool = False, hand_over: bool = False) -> None:
         self.channel_info = channel
         self._name, self._nodes, self._own = channel, nodes, receive_own_messages
+        self._hand_over = hand_over
         self._queue: collections.deque[can.Message] = collections.deque()
         nodes.append(self)
         super().__init__(channel)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """Queue a copy of `msg` for every receiver."""
-        for node in self._nodes:
-            if node is not self:
-                node._queue.append(_copy(msg, self._name, True))
-            elif self._own:
-                node._queue.append(_copy(msg, self._name, False))
+        """Queue a copy of `msg` for every receiver; with `hand_over` (a sender that never
+        touches a frame once sent) the last receiver gets `msg` itself."""
+        receivers = [n for n in self._nodes if n is not self or self._own]
+        last = receivers[-1] if self._hand_over and receivers else None
+        for node in receivers:
+            is_rx = node is not self
+            if node is last:
+                msg.channel, msg.is_rx = self._name, is_rx
+                node._queue.append(msg)
+            else:
+                node._queue.append(_copy(msg, self._name, is_rx))
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """The next frame, or None at once when there is none (simulated time does not
@@ -138,8 +145,9 @@ def run_lockstep(cfg: GatewayConfig, scenario: Scenario, plant_params: PlantPara
 
     channel = f"quadgw-lockstep-{next(_CHANNELS)}"
     nodes: list[LockstepBus] = []
-    plant_bus = LockstepBus(channel, nodes)
-    gw_bus = LockstepBus(channel, nodes, receive_own_messages=True)
+    # neither the plant nor this loop touches a frame once it is sent
+    plant_bus = LockstepBus(channel, nodes, hand_over=True)
+    gw_bus = LockstepBus(channel, nodes, receive_own_messages=True, hand_over=True)
     try:
         codec = Codec()
         store = LatestValueStore(rx_checker(cfg, codec))

@@ -17,6 +17,7 @@ def _frames(bus: can.BusABC) -> list[tuple[object, ...]]:
 
 def _exchange(plant: can.BusABC, gw: can.BusABC,
               ) -> tuple[list[tuple[object, ...]], list[tuple[object, ...]]]:
+    """Each node sends fresh frames it never touches again."""
     for k in range(5):
         plant.send(can.Message(arbitration_id=0x200 + k, data=bytes([k] * 8),
                                is_extended_id=False, timestamp=0.01 * k))
@@ -33,16 +34,22 @@ def test_lockstep_bus_matches_virtual_bus() -> None:
     nodes: list[LockstepBus] = []
     fast = (LockstepBus("lsb-ref", nodes), LockstepBus("lsb-ref", nodes,
                                                         receive_own_messages=True))
+    other: list[LockstepBus] = []
+    handing = (LockstepBus("lsb-ho", other, hand_over=True),
+               LockstepBus("lsb-ho", other, receive_own_messages=True, hand_over=True))
     try:
-        ref, got = _exchange(*virtual), _exchange(*fast)
+        ref, got, handed = _exchange(*virtual), _exchange(*fast), _exchange(*handing)
     finally:
-        for bus in (*virtual, *fast):
+        for bus in (*virtual, *fast, *handing):
             bus.shutdown()
     assert got == ref
+    # a frame handed over arrives as a copy would, with its channel set for the receiver
+    assert [[f[:5] for f in side] for side in handed] == [[f[:5] for f in side] for side in ref]
+    assert {f[5] for side in handed for f in side} == {"lsb-ho"}
     plant_rx, gw_rx = got
     assert len(plant_rx) == 2 and len(gw_rx) == 7  # the gateway also sees its own two
     assert [f[3] for f in gw_rx].count(False) == 2
-    assert nodes == []  # shut down: left the bus
+    assert nodes == [] and other == []  # shut down: left the bus
 
 
 def test_lockstep_bus_copies_for_each_receiver() -> None:
@@ -55,5 +62,25 @@ def test_lockstep_bus_copies_for_each_receiver() -> None:
     a.data[0] = 7  # a receiver changing its frame changes nobody else's
     assert b.data[0] == 0 and sent.data[0] == 0
     assert plant.recv(0) is None
+    for bus in (plant, gw):
+        bus.shutdown()
+
+
+def test_lockstep_bus_hands_over_to_the_last_receiver_only() -> None:
+    nodes: list[LockstepBus] = []
+    plant = LockstepBus("h", nodes, hand_over=True)
+    gw = LockstepBus("h", nodes, receive_own_messages=True, hand_over=True)
+    sent = can.Message(arbitration_id=0x120, data=bytes(8), is_extended_id=False)
+    gw.send(sent)
+    a, b = plant.recv(0), gw.recv(0)
+    assert a is not None and b is not None
+    assert a is not sent and b is sent  # a copy for the plant, the frame itself for the last
+    assert (a.is_rx, b.is_rx, a.channel, b.channel) == (True, False, "h", "h")
+    a.data[0] = 7
+    assert b.data[0] == 0
+    sent = can.Message(arbitration_id=0x200, data=bytes(8), is_extended_id=False)
+    plant.send(sent)  # one receiver: handed over, no copy
+    got = gw.recv(0)
+    assert got is sent and got.is_rx and plant.recv(0) is None
     for bus in (plant, gw):
         bus.shutdown()

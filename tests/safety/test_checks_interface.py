@@ -50,6 +50,8 @@ def test_records_are_frozen() -> None:
     assert [type(r) for r in records] == [MessageSpec, Decoded, BadFrame, Sample,
                                           SafetyInputs, SafetyState, LimiterState]
     for rec in records:
-        name = dataclasses.fields(rec)[0].name  # type: ignore[arg-type]
-        with pytest.raises(dataclasses.FrozenInstanceError):
+        # a frozen dataclass, or a named tuple (the records built for every frame)
+        fields = getattr(rec, "_fields", None)
+        name = fields[0] if fields else dataclasses.fields(rec)[0].name  # type: ignore[arg-type]
+        with pytest.raises(AttributeError):  # FrozenInstanceError is one
             setattr(rec, name, None)
