@@ -123,6 +123,10 @@ class NmpcController:
         """Record this cycle's total torque command (request + applied correction)."""
         self._pending.append(total_torque)
 
+    def prepare(self) -> None:
+        """The RTI's preparation of the next step (`RtiController.prepare`)."""
+        self.solver.prepare()
+
     def reset(self) -> None:
         """Drop the warm start, the reference speed and the drivetrain observer (the
         torque history is kept)."""

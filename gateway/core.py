@@ -75,6 +75,13 @@ class Controller(Protocol):
 
 
 @runtime_checkable
+class PreparingController(Protocol):
+    """A controller with work to do between its cycles (the NMPC's preparation phase)."""
+
+    def prepare(self) -> None: ...
+
+
+@runtime_checkable
 class AdaptiveController(Protocol):
     """A controller whose compensated delay and lag can change at run time."""
 
@@ -181,6 +188,17 @@ class GatewayCore:
             frames.append(self.codec.encode("GW_Ident", self.tracker.frame_values(),
                                             timestamp=now))
         return frames
+
+    def prepare(self) -> None:
+        """The controller's work for the next cycle that needs no new input (the NMPC's
+        preparation: `nmpc.solver`), called once this cycle's frames are sent, off the
+        path from the input frames to the torque frame; never raises."""
+        if not isinstance(self.controller, PreparingController):
+            return
+        try:
+            self.controller.prepare()
+        except Exception as exc:  # the controller must never take the loop down
+            self._rlog.warning("prepare", "controller preparation failed", error=repr(exc))
 
     def _all_seen(self) -> bool:
         """Every needed input has been accepted at least once (until then the gateway is

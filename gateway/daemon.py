@@ -200,6 +200,7 @@ class Daemon:
                     sent = self.clock.now()
                     for msg in frames[1:]:
                         self.send(msg)
+                    self.core.prepare()  # the next cycle's preparation, off the latency path
                     self._watch_drops()
                     if phase is not None and (sample := store.get(WAKE_ON)) is not None:
                         phase.follow(rate, sample.read_time)

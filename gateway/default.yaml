@@ -61,6 +61,8 @@ controller:
     corr_max: 15.0        # never above safety.corr_max_nm
     delay_s: 0.13         # delay compensated: inverter 100 ms + frame transport + drivetrain take-up
     budget_ms: 5.0        # a slower solve is a failure: zero correction, warm start reset
+    prepare: false        # true: the Jacobian of the next step is computed once the correction is sent
+                          # (the previous cycle's; shorter input-to-frame latency, other corrections)
     compile: true         # generate and compile C (cached); interpreted without a compiler
     cache_dir: null       # cache of compiled functions (default: the user cache folder)
   model: {}               # prediction-model parameters (nmpc/model.py: ModelParams), nominal vehicle;

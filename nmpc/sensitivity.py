@@ -125,6 +125,15 @@ def gauss_newton_function(settings: NmpcSettings, params: Model) -> ca.Function:
                         ca.densify(ca.mtimes(jac.T, res))])
 
 
+def jacobian_function(settings: NmpcSettings, params: Model) -> ca.Function:
+    """(U, P) -> (J'J, J) of eq 34: the Gauss-Newton matrices without the residual's
+    gradient, for a step whose residual is evaluated later (`nmpc.solver`'s preparation)."""
+    st = _setup(settings, params, ca.MX)
+    _, jac = _horizon(st, params, with_jacobian=True)
+    return ca.Function("quadgw_nmpc_jac", [st.u, st.p],
+                       [ca.densify(ca.mtimes(jac.T, jac)), ca.densify(jac)])
+
+
 def residual_function(settings: NmpcSettings, params: Model) -> ca.Function:
     """(U, P) -> r of eq 34, from the calls of the compact RK4 substep."""
     st = _setup(settings, params, ca.MX)
@@ -132,4 +141,4 @@ def residual_function(settings: NmpcSettings, params: Model) -> ca.Function:
     return ca.Function("quadgw_nmpc_res", [st.u, st.p], [res])
 
 
-__all__ = ["gauss_newton_function", "residual_function"]
+__all__ = ["gauss_newton_function", "jacobian_function", "residual_function"]

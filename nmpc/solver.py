@@ -14,6 +14,15 @@ Each `solve` shifts the previous solution onto the new grid, runs `iterations`
 Gauss-Newton steps (1 by default: the real-time iteration) and returns the first
 correction; the cost J of the result is evaluated only when asked (`solution_cost`).
 
+With `settings.prepare` (off by default) the real-time iteration is split as Diehl's is, into
+a preparation and a feedback phase: `prepare()`, called once the correction is on the bus,
+computes J'J and J at the shifted sequence and the parameters of the solve just done; the
+next solve's first step then only evaluates the residual r at the new measurements and
+solves the QP with g = J'r (`feedback_step_function`: a fifth of the full step's work).
+A solve that finds no preparation makes it itself first, from the same stored sequence
+and parameters, so the corrections do not depend on whether or when `prepare` was
+called: only the time from the measurements to the correction does.
+
 QP plugin: daqp (dual active set, exact on a box QP, silent) is the default; osqp
 (ADMM, inexact on near-zero costs), qpoases (prints a banner) and hpipm are accepted.
 A QP step is accepted when it meets the box QP's optimality (KKT) conditions to within
@@ -53,7 +62,7 @@ from nmpc.ocp import (
     shift_index,
     weight_vector,
 )
-from nmpc.sensitivity import gauss_newton_function, residual_function
+from nmpc.sensitivity import gauss_newton_function, jacobian_function, residual_function
 
 __all__ = ["NmpcSettings", "RtiController", "SolveResult"]
 
@@ -95,12 +104,18 @@ class _Failure(Exception):
 
 
 class _Buffered:
-    """A CasADi function bound to preallocated numpy inputs and outputs."""
+    """A CasADi function bound to preallocated numpy inputs and outputs (`args` and `res`:
+    arrays to bind instead of fresh ones, by position, so that functions share them)."""
 
-    def __init__(self, fn: ca.Function) -> None:
+    def __init__(self, fn: ca.Function, args: dict[int, FloatArray] | None = None,
+                 res: dict[int, FloatArray] | None = None) -> None:
         self.fn = fn
-        self.args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
-        self.res = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        self.args = [(args or {}).get(i, np.zeros(fn.nnz_in(i))) for i in range(fn.n_in())]
+        self.res = [(res or {}).get(i, np.zeros(fn.nnz_out(i))) for i in range(fn.n_out())]
+        sizes = [fn.nnz_in(i) for i in range(fn.n_in())] + [
+            fn.nnz_out(i) for i in range(fn.n_out())]
+        if [a.size for a in self.args + self.res] != sizes:  # the buffer would overrun
+            raise ValueError(f"{fn.name()}: arrays of sizes {sizes} needed")
         self.buf, self.eval = fn.buffer()
         bind: Any = self.buf  # the stub asks for a size argument the binding refuses
         for i, a in enumerate(self.args):
@@ -118,19 +133,38 @@ def rti_step_function(gn: ca.Function, qp: ca.Function) -> ca.Function:
     distance of each dU_i from its coordinate's optimum given the others, projected on its
     bounds (max |dU - clip(dU - (H dU + g) / diag H)|; zero at the QP's optimum). `check`
     sums r, H, g and dU: not finite when any of them is not."""
-    n = gn.nnz_in(0)
-    u0 = ca.MX.sym("u0", n)
+    u0 = ca.MX.sym("u0", gn.nnz_in(0))
     p = ca.MX.sym("p", gn.nnz_in(1))
     lo, hi = ca.MX.sym("lo"), ca.MX.sym("hi")
     r, h, g = gn(u0, p)
-    h = h + _H_REG * ca.DM.eye(n)  # keeps the QP strictly convex
+    return ca.Function("quadgw_nmpc_rti", [u0, p, lo, hi], _box_step(qp, u0, r, h, g, lo, hi))
+
+
+def feedback_step_function(res: ca.Function, qp: ca.Function) -> ca.Function:
+    """(U0, P, H, J, lo, hi) -> (U1, kkt, check): `rti_step_function`'s step with H = J'J
+    and J prepared beforehand (`jacobian_function`, at another P): r = `res`(U0, P) and
+    g = J'r, the rest as there."""
+    n, m = res.nnz_in(0), res.nnz_out(0)
+    u0 = ca.MX.sym("u0", n)
+    p = ca.MX.sym("p", res.nnz_in(1))
+    h, jac = ca.MX.sym("h", n, n), ca.MX.sym("j", m, n)
+    lo, hi = ca.MX.sym("lo"), ca.MX.sym("hi")
+    r = res(u0, p)
+    g = ca.mtimes(jac.T, r)
+    return ca.Function("quadgw_nmpc_feedback", [u0, p, h, jac, lo, hi],
+                       _box_step(qp, u0, r, h, g, lo, hi))
+
+
+def _box_step(qp: ca.Function, u0: Any, r: Any, h: Any, g: Any, lo: Any, hi: Any
+              ) -> list[Any]:
+    """[U1, kkt, check] of the box QP step from U0 (see `rti_step_function`)."""
+    h = h + _H_REG * ca.DM.eye(u0.numel())  # keeps the QP strictly convex
     lbx, ubx = lo - u0, hi - u0
     du = qp(h=h, g=g, lbx=lbx, ubx=ubx)["x"]
     grad = ca.mtimes(h, du) + g
     kkt = ca.mmax(ca.fabs(du - ca.fmin(ca.fmax(du - grad / ca.diag(h), lbx), ubx)))
     check = ca.sum1(r) + ca.sum1(ca.vec(h)) + ca.sum1(g) + ca.sum1(du)
-    u1 = ca.fmin(ca.fmax(u0 + du, lo), hi)
-    return ca.Function("quadgw_nmpc_rti", [u0, p, lo, hi], [u1, kkt, check])
+    return [ca.fmin(ca.fmax(u0 + du, lo), hi), kkt, check]
 
 
 def qp_options(name: str, n: int) -> dict[str, Any]:
@@ -149,6 +183,7 @@ def qp_options(name: str, n: int) -> dict[str, Any]:
 # C source costs seconds, so controllers of the same problem (tests, tuning, lockstep
 # runs in one process) share the compiled functions; each keeps its own buffers and state.
 _BUILT: dict[tuple[Any, ...], tuple[Ocp, ca.Function, ca.Function]] = {}
+_BUILT_JAC: dict[tuple[Any, ...], ca.Function] = {}
 
 
 def _structure_key(s: NmpcSettings, p: ModelParams) -> tuple[Any, ...]:
@@ -177,6 +212,16 @@ def _build(s: NmpcSettings, p: ModelParams, ocp: Ocp | None
     return built
 
 
+def _build_jac(s: NmpcSettings, p: ModelParams) -> ca.Function:
+    """The preparation's (U, P) -> (J'J, J), compiled and shared like `_build`'s (always
+    the compact form: an OCP given in SX has the same Jacobian to rounding)."""
+    key = _structure_key(s, p)
+    if key not in _BUILT_JAC:
+        _BUILT_JAC[key] = compiled(jacobian_function(s, p),
+                                   Path(s.cache_dir) if s.cache_dir else None, s.compile)
+    return _BUILT_JAC[key]
+
+
 class RtiController:
     """Road-preview NMPC torque correction (real-time iteration, warm started)."""
 
@@ -195,6 +240,17 @@ class RtiController:
                       {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity(0, n)},
                       qp_options(s.qp_solver, n))
         self._rti = _Buffered(rti_step_function(gn, qp))
+        # the preparation (J'J, J at the last solve's parameters) and the feedback step,
+        # over the full step's parameter vector, and the one's matrices the other's input
+        self._prep: _Buffered | None = None
+        self._fb: _Buffered | None = None
+        if s.prepare:
+            p_vec = self._rti.args[1]
+            self._fb = _Buffered(feedback_step_function(res, qp), args={1: p_vec})
+            self._prep = _Buffered(_build_jac(s, self.params), args={1: p_vec},
+                                   res={0: self._fb.args[2], 1: self._fb.args[3]})
+        self._prepared = False  # the next solve's matrices are ready
+        self._solved = False  # a solve's sequence and parameters to prepare from
         self._delay = s.delay(self.params)
         self._delay_h = o.grid.delay_intervals(self._delay)
         self._lag = float(getattr(self.params, "motor_lag", 1.0))
@@ -222,7 +278,8 @@ class RtiController:
         """
         self._budget_ms = math.inf
         for x0, road, pending, request in self._warm_up_cases():
-            self.solve(x0, road, pending, request, 0.0)
+            for _ in range(2 if self._prep is not None else 1):  # full, then prepared
+                self.solve(x0, road, pending, request, 0.0)
             self.reset()
         self._budget_ms = self.settings.budget_ms
         self.failures.clear()
@@ -269,6 +326,7 @@ class RtiController:
         self._delay_h = self.ocp.grid.delay_intervals(delay)
         self._times = self.ocp.grid.node_times_for(delay)
         self._delay, self._lag = float(delay), float(lag)
+        self._prepared = self._solved = False  # matrices of the former powertrain
 
     @property
     def preview_shape(self) -> tuple[int, int]:
@@ -283,8 +341,25 @@ class RtiController:
         return self.ocp.grid.n_controls
 
     def reset(self) -> None:
-        """Forget the warm start (the next solve starts from a zero correction)."""
+        """Forget the warm start (the next solve starts from a zero correction) and any
+        preparation."""
         self._u[:] = 0.0
+        self._prepared = self._solved = False
+
+    def prepare(self) -> None:
+        """The preparation phase of the next solve (with `settings.prepare`; else nothing):
+        J'J and J at the shifted sequence and the parameters of the last solve. Call it
+        once the correction is sent; never raises (a failed preparation is made again, and
+        fails the same way, in the next solve)."""
+        prep = self._prep
+        if prep is None or self._prepared or not self._solved:
+            return
+        try:
+            prep.args[0][:] = self._u[self._shift]
+            prep.eval()
+            self._prepared = math.isfinite(prep.res[0].sum() + prep.res[1].sum())
+        except Exception:  # the next solve takes the full step instead
+            self._prepared = False
 
     # Evaluation helpers ----------------------------------------------------------------
     def _pack(self, out: FloatArray, x0: ArrayLike, preview: ArrayLike, pending: ArrayLike,
@@ -343,12 +418,17 @@ class RtiController:
         return correction_bounds(torque_request, self.settings, self.params)
 
     def _iterate(self, u: FloatArray) -> tuple[FloatArray, float, float]:
-        """One Gauss-Newton step from `u` (`rti_step_function`; the parameters and the
-        box are already in its buffer): (new sequence, KKT residual, check sum)."""
-        rti = self._rti
-        rti.args[0][:] = u
-        rti.eval()
-        return rti.res[0], float(rti.res[1][0]), float(rti.res[2][0])
+        """One Gauss-Newton step from `u` (`rti_step_function`, or with the preparation's
+        matrices `feedback_step_function`, once; the parameters and the box are already
+        in the buffers): (new sequence, KKT residual, check sum)."""
+        step = self._rti
+        if self._prepared and self._fb is not None:
+            self._prepared = False
+            step = self._fb
+            step.args[4][0], step.args[5][0] = self._rti.args[2][0], self._rti.args[3][0]
+        step.args[0][:] = u
+        step.eval()
+        return step.res[0], float(step.res[1][0]), float(step.res[2][0])
 
     # The real-time iteration -----------------------------------------------------------
     def solve(self, x0: ArrayLike, preview: ArrayLike, pending: ArrayLike,
@@ -358,6 +438,8 @@ class RtiController:
         t0 = time.perf_counter()
         done = 0
         try:
+            if not self._prepared:  # from the stored sequence and parameters: the same
+                self.prepare()      # matrices as a preparation right after the last solve
             rti = self._rti
             p = rti.args[1]
             self._pack(p, x0, preview, pending, torque_request, prev_correction, speed_offset)
@@ -379,6 +461,7 @@ class RtiController:
         except Exception as exc:  # the control loop must survive anything
             return self._fail("exception", f"{type(exc).__name__}: {exc}", done, t0)
         self._u[:] = u
+        self._solved = True
         seq = u.copy()
         seq.flags.writeable = False
         return SolveResult(float(seq[0]), seq, True, "ok", done,

@@ -195,6 +195,7 @@ def run_lockstep(cfg: GatewayConfig, scenario: Scenario, plant_params: PlantPara
                 extra = hook(t, core, plant) if hook is not None else None
                 for out in core.cycle(t, extra or FaultBit.NONE):
                     gw_bus.send(out)
+                core.prepare()  # as the daemon does once its frames are sent
                 gw_wall += time.perf_counter() - w0
                 records.append(core.last)
                 if progress is not None and k % 100 == 0:

@@ -87,6 +87,10 @@ def test_daemon_notifies_and_ends_with_a_zero_frame(tmp_path: Path,
     plant = threading.Thread(target=run_realtime, args=(load_params(), sc, plant_bus),
                              kwargs={"stop": stop, "loop": True}, daemon=True)
     daemon = Daemon(cfg, core, can.Bus(interface="virtual", channel=channel), ScaledClock())
+    prepared: list[int] = []  # the NMPC's preparation, once per cycle after its frames
+    prepare = core.prepare
+    monkeypatch.setattr(core, "prepare", lambda: (prepared.append(core.counters.cycles),
+                                                  prepare())[1])
     got: list[str] = []
     done = threading.Event()
 
@@ -126,6 +130,7 @@ def test_daemon_notifies_and_ends_with_a_zero_frame(tmp_path: Path,
     assert corrections[-1]["TorqueCorrection"] == 0.0
     assert corrections[-1]["CorrectionActive"] == 0.0
     assert core.counters.active_cycles > 0  # it did reach the active state
+    assert prepared == list(range(1, core.counters.cycles + 1))
 
 
 def test_sigterm_exit_code_and_complete_trace(tmp_path: Path) -> None:

@@ -266,3 +266,85 @@ def test_shared_ocp_must_match(ctrl: RtiController) -> None:
         variant(ctrl, steps=(0.01,) * 8)
     with pytest.raises(ValueError):
         RtiController(ctrl.settings, dataclasses.replace(ctrl.params, cda=0.5), ocp=ctrl.ocp)
+
+
+def test_prepared_step_is_the_full_step_where_the_parameters_stay(ctrl: RtiController) -> None:
+    """The feedback step with J'J and J prepared at the same sequence and parameters is the
+    full Gauss-Newton step (to rounding)."""
+    full, split = variant(ctrl, prepare=False), variant(ctrl, prepare=True)
+    case = steady_case(ctrl, bump_preview(ctrl, 0.2))
+    for c in (full, split):
+        c.reset()
+        assert c.solve(*case, 0.0).ok
+    split.prepare()
+    assert split._prepared and full._prep is None
+    a, b = full.solve(*case, 0.0), split.solve(*case, 0.0)
+    assert b.ok and not split._prepared  # used once
+    np.testing.assert_allclose(b.sequence, a.sequence, rtol=0.0, atol=1e-9)
+
+
+def test_corrections_do_not_depend_on_when_the_preparation_ran(ctrl: RtiController) -> None:
+    """Prepared after each solve (as the gateway does, once its frame is sent) or by the
+    next solve itself: the same corrections, bit for bit; not the full step's, since the
+    Jacobian is the previous parameters'."""
+    after, inside = variant(ctrl, prepare=True), variant(ctrl, prepare=True)
+    full = variant(ctrl, prepare=False)
+    cases = [steady_case(ctrl, bump_preview(ctrl, hit)) for hit in (0.3, 0.29, 0.28, 0.27)]
+    seqs: dict[str, list[np.ndarray]] = {"after": [], "inside": [], "full": []}
+    for c in (after, inside, full):
+        c.reset()
+        c.prepare()  # nothing solved yet: nothing to prepare
+        assert not c._prepared
+    for case in cases:
+        seqs["after"].append(after.solve(*case, 0.0).sequence)
+        after.prepare()
+        seqs["inside"].append(inside.solve(*case, 0.0).sequence)
+        seqs["full"].append(full.solve(*case, 0.0).sequence)
+    assert all(np.array_equal(a, b) for a, b in zip(seqs["after"], seqs["inside"], strict=True))
+    assert np.array_equal(seqs["after"][0], seqs["full"][0])  # the first solve: a full step
+    late = [float(np.abs(a - b).max()) for a, b in zip(seqs["after"][1:], seqs["full"][1:],
+                                                        strict=True)]
+    assert 0.0 < max(late) < 0.5  # matrices of the previous cycle: close to the full step
+
+
+def test_a_failed_preparation_leaves_the_full_step(ctrl: RtiController,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    split, full = variant(ctrl, prepare=True), variant(ctrl, prepare=False)
+    case = steady_case(ctrl, bump_preview(ctrl, 0.2))
+    for c in (split, full):
+        c.reset()
+        c.solve(*case, 0.0)
+    prep = split._prep
+    assert prep is not None
+    monkeypatch.setattr(prep, "eval", lambda: prep.res[0].fill(np.nan))
+    split.prepare()
+    assert not split._prepared
+    np.testing.assert_allclose(split.solve(*case, 0.0).sequence, full.solve(*case, 0.0).sequence,
+                               rtol=0.0, atol=1e-12)
+
+    def boom() -> None:
+        raise RuntimeError("preparation crashed")
+
+    monkeypatch.setattr(prep, "eval", boom)
+    split.prepare()  # never raises
+    res = split.solve(*case, 0.0)
+    assert res.ok and not split._prepared and split.failures == {}
+
+
+def test_a_new_powertrain_drops_the_preparation(ctrl: RtiController) -> None:
+    c = variant(ctrl, prepare=True)
+    c.reset()
+    c.solve(*steady_case(ctrl, bump_preview(ctrl, 0.2)), 0.0)
+    c.prepare()
+    assert c._prepared
+    c.set_powertrain(c.delay, c.lag)
+    assert not c._prepared
+    c.prepare()  # and nothing to prepare from until the next solve
+    assert not c._prepared
+
+
+def test_buffers_of_the_wrong_size_are_refused() -> None:
+    u = ca.MX.sym("u", 3)
+    fn = ca.Function("f", [u], [2 * u])
+    with pytest.raises(ValueError, match="sizes"):
+        solver_mod._Buffered(fn, res={0: np.zeros(2)})
