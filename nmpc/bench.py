@@ -47,7 +47,8 @@ def bench_solver(cases: Sequence[Case], settings: NmpcSettings | None = None,
                  params: ModelParams | None = None, controller: RtiController | None = None,
                  reference: ReferenceSolver | None = None,
                  cost_floor: float = 1e-12) -> dict[str, object]:
-    """Timings of RTI and ipopt over `cases` (x0, preview, pending, torque_request).
+    """Timings of RTI and ipopt over `cases` (x0, preview, pending, torque_request); with
+    `settings.prepare` the preparation after each step is timed apart (`prepare`).
 
     cost_gap_pct is the mean over cases of (J_rti - J_ref) / max(J_ref, cost_floor) * 100,
     both costs evaluated with the same function on each solution; a failed RTI step
@@ -65,6 +66,7 @@ def bench_solver(cases: Sequence[Case], settings: NmpcSettings | None = None,
     seqs: list[FloatArray] = []
     prevs: list[float] = []
     prev = 0.0
+    prep_ms: list[float] = []
     for x, pv, pend, treq in cases:
         t0 = time.perf_counter()
         res = ctrl.solve(x, pv, pend, treq, prev)
@@ -72,6 +74,9 @@ def bench_solver(cases: Sequence[Case], settings: NmpcSettings | None = None,
         seqs.append(np.array(res.sequence))
         prevs.append(prev)
         prev = res.correction
+        t0 = time.perf_counter()
+        ctrl.prepare()  # with settings.prepare: the next step's matrices, as the gateway does
+        prep_ms.append((time.perf_counter() - t0) * 1e3)
     ref_ms: list[float] = []
     gaps: list[float] = []
     for (x, pv, pend, treq), seq, u_prev in zip(cases, seqs, prevs, strict=True):
@@ -82,13 +87,16 @@ def bench_solver(cases: Sequence[Case], settings: NmpcSettings | None = None,
         gaps.append((j_rti - j_ref) / max(j_ref, cost_floor) * 100.0)
     rti = _stats(rti_ms)
     reference_stats = _stats(ref_ms)
-    return {
+    out: dict[str, object] = {
         "rti": rti,
         "reference": {"median_ms": reference_stats["median_ms"],
                       "p99_ms": reference_stats["p99_ms"]},
         "speedup": reference_stats["median_ms"] / rti["median_ms"],
         "cost_gap_pct": float(np.mean(gaps)),
     }
+    if ctrl.settings.prepare:  # `rti` is then the feedback step, this the preparation
+        out["prepare"] = _stats(prep_ms)
+    return out
 
 
 def bump_profile(s: FloatArray, height: float = 0.03, length: float = 0.25,
