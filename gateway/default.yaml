@@ -61,8 +61,8 @@ controller:
     corr_max: 15.0        # never above safety.corr_max_nm
     delay_s: 0.13         # delay compensated: inverter 100 ms + frame transport + drivetrain take-up
     budget_ms: 5.0        # a slower solve is a failure: zero correction, warm start reset
-    prepare: false        # true: the Jacobian of the next step is computed once the correction is sent
-                          # (the previous cycle's; shorter input-to-frame latency, other corrections)
+    prepare: true         # the next step's Jacobian computed once the correction is sent, at this
+                          # cycle's parameters one period on (false: all of the step after the inputs)
     compile: true         # generate and compile C (cached); interpreted without a compiler
     cache_dir: null       # cache of compiled functions (default: the user cache folder)
   model: {}               # prediction-model parameters (nmpc/model.py: ModelParams), nominal vehicle;

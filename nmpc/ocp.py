@@ -95,9 +95,9 @@ class NmpcSettings:
     (ModelParams.pure_delay); max_delay_s (None: the delay) is the largest delay the
     compiled function accepts at run time. The default steps sum to 0.24 s (the paper's
     "200 ms" horizon of 4 x 10 ms + 4 x 50 ms). `prepare`: the real-time iteration's
-    preparation phase (`nmpc.solver`; off by default): the first Gauss-Newton step of a
-    solve takes its Jacobian from the previous solve's parameters, computed after that
-    solve, and only evaluates the residual once the measurements are in.
+    preparation phase (`nmpc.solver`): the first Gauss-Newton step of a solve takes its
+    Jacobian from the previous solve's parameters predicted one period on, computed after
+    that solve, and only evaluates the residual once the measurements are in.
     """
 
     steps: tuple[float, ...] = (0.01,) * 4 + (0.05,) * 4
@@ -117,7 +117,7 @@ class NmpcSettings:
     max_delay_s: float | None = field(default=None, metadata=rng(0.0, 1.0))
     loop_dt: float = field(default=0.01, metadata=rng(1e-3, 0.1))
     budget_ms: float = field(default=5.0, metadata=rng(1e-6, 1e4))
-    prepare: bool = False
+    prepare: bool = True
     compile: bool = True
     cache_dir: str | None = None
 

@@ -14,11 +14,13 @@ Each `solve` shifts the previous solution onto the new grid, runs `iterations`
 Gauss-Newton steps (1 by default: the real-time iteration) and returns the first
 correction; the cost J of the result is evaluated only when asked (`solution_cost`).
 
-With `settings.prepare` (off by default) the real-time iteration is split as Diehl's is, into
+With `settings.prepare` (the default) the real-time iteration is split as Diehl's is, into
 a preparation and a feedback phase: `prepare()`, called once the correction is on the bus,
-computes J'J and J at the shifted sequence and the parameters of the solve just done; the
-next solve's first step then only evaluates the residual r at the new measurements and
-solves the QP with g = J'r (`feedback_step_function`: a fifth of the full step's work).
+computes J'J and J at the shifted sequence and the parameters of the solve just done
+predicted one period on (the preview read one period further, the pending torques with
+the total just planned: `_predict`); the next solve's first step then only evaluates the
+residual r at the new measurements and solves the QP with g = J'r
+(`feedback_step_function`: a fifth of the full step's work).
 A solve that finds no preparation makes it itself first, from the same stored sequence
 and parameters, so the corrections do not depend on whether or when `prepare` was
 called: only the time from the measurements to the correction does.
@@ -245,9 +247,8 @@ class RtiController:
         self._prep: _Buffered | None = None
         self._fb: _Buffered | None = None
         if s.prepare:
-            p_vec = self._rti.args[1]
-            self._fb = _Buffered(feedback_step_function(res, qp), args={1: p_vec})
-            self._prep = _Buffered(_build_jac(s, self.params), args={1: p_vec},
+            self._fb = _Buffered(feedback_step_function(res, qp), args={1: self._rti.args[1]})
+            self._prep = _Buffered(_build_jac(s, self.params),
                                    res={0: self._fb.args[2], 1: self._fb.args[3]})
         self._prepared = False  # the next solve's matrices are ready
         self._solved = False  # a solve's sequence and parameters to prepare from
@@ -255,6 +256,7 @@ class RtiController:
         self._delay_h = o.grid.delay_intervals(self._delay)
         self._lag = float(getattr(self.params, "motor_lag", 1.0))
         self._times = o.grid.node_times_for(self._delay)
+        self._ahead = self._ahead_matrix() if s.prepare else np.zeros((0, 0))
         self._starts = np.array(o.grid.control_starts)
         self._shift = shift_index(self._starts, s.loop_dt)
         lay = o.layout
@@ -327,6 +329,8 @@ class RtiController:
         self._times = self.ocp.grid.node_times_for(delay)
         self._delay, self._lag = float(delay), float(lag)
         self._prepared = self._solved = False  # matrices of the former powertrain
+        if self._prep is not None:
+            self._ahead = self._ahead_matrix()
 
     @property
     def preview_shape(self) -> tuple[int, int]:
@@ -355,6 +359,7 @@ class RtiController:
         if prep is None or self._prepared or not self._solved:
             return
         try:
+            self._predict(prep.args[1])
             prep.args[0][:] = self._u[self._shift]
             prep.eval()
             self._prepared = math.isfinite(prep.res[0].sum() + prep.res[1].sum())
@@ -416,6 +421,36 @@ class RtiController:
     def bounds(self, torque_request: float) -> tuple[float, float]:
         """Box on every correction for this request (eq 38 and +-corr_max)."""
         return correction_bounds(torque_request, self.settings, self.params)
+
+    def _predict(self, p: FloatArray) -> None:
+        """The last solve's parameters one period on, into `p`: the preview (eq 44) at its
+        node times plus the period, the car having moved on (`_ahead`), the pending
+        torques with the total just planned, and that correction as the previous one."""
+        _, iroad, ipend, ireq, iprev = self._slots[:5]
+        p[:] = self._rti.args[1]
+        rows = p[iroad].reshape(self.preview_shape)
+        rows[:] = self._ahead @ rows
+        u0 = float(self._u[0])
+        pend = p[ipend]
+        pend[:-1] = pend[1:].copy()
+        pend[-1] = float(p[ireq]) + u0
+        p[iprev] = u0
+
+    def _ahead_matrix(self) -> FloatArray:
+        """The linear interpolation, held beyond the last node, of preview rows at their
+        node times onto those times plus one period (`_predict`)."""
+        t = self._times
+        tu, first = np.unique(t, return_index=True)
+        out = np.zeros((t.size, t.size))
+        for i, ti in enumerate(t + self.settings.loop_dt):
+            k = int(np.searchsorted(tu, ti, side="right")) - 1
+            if k >= tu.size - 1:
+                out[i, first[-1]] = 1.0
+                continue
+            f = (ti - tu[k]) / (tu[k + 1] - tu[k])
+            out[i, first[k]] += 1.0 - f
+            out[i, first[k + 1]] += f
+        return out
 
     def _iterate(self, u: FloatArray) -> tuple[FloatArray, float, float]:
         """One Gauss-Newton step from `u` (`rti_step_function`, or with the preparation's

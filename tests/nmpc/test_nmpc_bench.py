@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -37,10 +38,12 @@ def test_closed_loop_bump_is_improved(ctrl: RtiController) -> None:
 def test_bench_solver_layout_and_gap(ctrl: RtiController, ref: ReferenceSolver) -> None:
     cases = bump_cases(ctrl, start=-0.5, duration=0.3).cases
     out = bench_solver(cases, controller=ctrl, reference=ref)
-    assert set(out) == {"rti", "reference", "speedup", "cost_gap_pct"}
-    rti, reference = out["rti"], out["reference"]
-    assert isinstance(rti, dict) and isinstance(reference, dict)
-    assert set(rti) == {"median_ms", "p99_ms", "max_ms"}
+    # with the preparation phase (the default) timed apart from the step after the inputs
+    assert set(out) == {"rti", "reference", "speedup", "cost_gap_pct", "prepare"}
+    rti, reference, prep = out["rti"], out["reference"], out["prepare"]
+    assert isinstance(rti, dict) and isinstance(reference, dict) and isinstance(prep, dict)
+    assert set(rti) == {"median_ms", "p99_ms", "max_ms"} == set(prep)
+    assert all(math.isfinite(v) and v > 0 for v in prep.values())
     assert set(reference) == {"median_ms", "p99_ms"}
     assert all(math.isfinite(v) and v > 0 for v in (*rti.values(), *reference.values()))
     assert out["speedup"] == pytest.approx(reference["median_ms"] / rti["median_ms"])
@@ -51,3 +54,11 @@ def test_bench_solver_layout_and_gap(ctrl: RtiController, ref: ReferenceSolver) 
 def test_bench_needs_cases(ctrl: RtiController) -> None:
     with pytest.raises(ValueError):
         bench_solver([], controller=ctrl)
+
+
+def test_bench_solver_without_the_preparation(ctrl: RtiController, ref: ReferenceSolver) -> None:
+    full = RtiController(dataclasses.replace(ctrl.settings, prepare=False), ctrl.params,
+                         ocp=ctrl.ocp)
+    out = bench_solver(bump_cases(ctrl, start=-0.5, duration=0.1).cases, controller=full,
+                       reference=ref)
+    assert "prepare" not in out and set(out) == {"rti", "reference", "speedup", "cost_gap_pct"}

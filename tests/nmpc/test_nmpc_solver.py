@@ -268,17 +268,23 @@ def test_shared_ocp_must_match(ctrl: RtiController) -> None:
         RtiController(ctrl.settings, dataclasses.replace(ctrl.params, cda=0.5), ocp=ctrl.ocp)
 
 
-def test_prepared_step_is_the_full_step_where_the_parameters_stay(ctrl: RtiController) -> None:
-    """The feedback step with J'J and J prepared at the same sequence and parameters is the
-    full Gauss-Newton step (to rounding)."""
+def test_prepared_step_is_the_full_step_at_the_predicted_parameters(ctrl: RtiController
+                                                                   ) -> None:
+    """The preparation predicts the next solve's parameters (the preview one period on,
+    the pending torques with the total just planned): a solve given exactly those takes
+    the full Gauss-Newton step (to rounding) in the prepared one's two phases."""
     full, split = variant(ctrl, prepare=False), variant(ctrl, prepare=True)
-    case = steady_case(ctrl, bump_preview(ctrl, 0.2))
+    x0, preview, pending, request = steady_case(ctrl, bump_preview(ctrl, 0.2))
     for c in (full, split):
         c.reset()
-        assert c.solve(*case, 0.0).ok
+        assert c.solve(x0, preview, pending, request, 0.0).ok
     split.prepare()
     assert split._prepared and full._prep is None
-    a, b = full.solve(*case, 0.0), split.solve(*case, 0.0)
+    u0 = float(split._u[0])
+    # the grid's rows are 10 ms apart (test_shapes): one period on is one row on
+    ahead = np.vstack([preview[1:], preview[-1:]])
+    nxt = (x0, ahead, np.append(pending[1:], request + u0), request, u0)
+    a, b = full.solve(*nxt), split.solve(*nxt)
     assert b.ok and not split._prepared  # used once
     np.testing.assert_allclose(b.sequence, a.sequence, rtol=0.0, atol=1e-9)
 
