@@ -432,8 +432,9 @@ class RtiController:
         rows[:] = self._ahead @ rows
         u0 = float(self._u[0])
         pend = p[ipend]
-        pend[:-1] = pend[1:].copy()
-        pend[-1] = float(p[ireq]) + u0
+        if pend.size:  # none without a delay to compensate
+            pend[:-1] = pend[1:].copy()
+            pend[-1] = float(p[ireq]) + u0
         p[iprev] = u0
 
     def _ahead_matrix(self) -> FloatArray:

@@ -131,6 +131,10 @@ def test_delay_shifts_the_optimal_correction(ctrl: RtiController, ref: Reference
     assert np.abs(a).max() > 2.0
     np.testing.assert_allclose(a, b, atol=1e-4)
     assert np.abs(a - c).max() > 1.0
+    # no torque pending without a delay: the preparation predicts the preview alone
+    assert nodelay.n_pending == 0 and nodelay.solve(*shifted, 0.0).ok
+    nodelay.prepare()
+    assert nodelay._prepared
     ctrl.reset()
     nodelay.reset()
     np.testing.assert_allclose(ctrl.solve(*with_delay, 0.0).sequence,
