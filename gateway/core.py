@@ -125,6 +125,9 @@ class GatewayCore:
                  tracker: PowertrainTracker | None = None) -> None:
         self.cfg, self.codec, self.store = cfg, codec, store
         self.controller, self.estimator = controller, estimator
+        # looked up once: a protocol check costs about 10 us, each cycle
+        self._prepare = controller.prepare if isinstance(controller,
+                                                         PreparingController) else None
         self._seen_all = False
         self.localiser, self.sampler = localiser, sampler
         self.r_front = r_front
@@ -193,10 +196,10 @@ class GatewayCore:
         """The controller's work for the next cycle that needs no new input (the NMPC's
         preparation: `nmpc.solver`), called once this cycle's frames are sent, off the
         path from the input frames to the torque frame; never raises."""
-        if not isinstance(self.controller, PreparingController):
+        if self._prepare is None:
             return
         try:
-            self.controller.prepare()
+            self._prepare()
         except Exception as exc:  # the controller must never take the loop down
             self._rlog.warning("prepare", "controller preparation failed", error=repr(exc))
 

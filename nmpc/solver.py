@@ -242,12 +242,15 @@ class RtiController:
                       {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity(0, n)},
                       qp_options(s.qp_solver, n))
         self._rti = _Buffered(rti_step_function(gn, qp))
-        # the preparation (J'J, J at the last solve's parameters) and the feedback step,
-        # over the full step's parameter vector, and the one's matrices the other's input
+        # the preparation (J'J, J at the last solve's parameters predicted one period on)
+        # and the feedback step, over the full step's parameters and box, and the one's
+        # matrices the other's input
         self._prep: _Buffered | None = None
         self._fb: _Buffered | None = None
         if s.prepare:
-            self._fb = _Buffered(feedback_step_function(res, qp), args={1: self._rti.args[1]})
+            rti_args = self._rti.args
+            self._fb = _Buffered(feedback_step_function(res, qp),
+                                 args={1: rti_args[1], 4: rti_args[2], 5: rti_args[3]})
             self._prep = _Buffered(_build_jac(s, self.params),
                                    res={0: self._fb.args[2], 1: self._fb.args[3]})
         self._prepared = False  # the next solve's matrices are ready
@@ -352,9 +355,9 @@ class RtiController:
 
     def prepare(self) -> None:
         """The preparation phase of the next solve (with `settings.prepare`; else nothing):
-        J'J and J at the shifted sequence and the parameters of the last solve. Call it
-        once the correction is sent; never raises (a failed preparation is made again, and
-        fails the same way, in the next solve)."""
+        J'J and J at the shifted sequence and the last solve's parameters one period on
+        (`_predict`). Call it once the correction is sent; never raises (a failed
+        preparation is made again, and fails the same way, in the next solve)."""
         prep = self._prep
         if prep is None or self._prepared or not self._solved:
             return
@@ -461,7 +464,6 @@ class RtiController:
         if self._prepared and self._fb is not None:
             self._prepared = False
             step = self._fb
-            step.args[4][0], step.args[5][0] = self._rti.args[2][0], self._rti.args[3][0]
         step.args[0][:] = u
         step.eval()
         return step.res[0], float(step.res[1][0]), float(step.res[2][0])
