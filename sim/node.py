@@ -86,7 +86,6 @@ class PlantNode:
         self.codec = codec or Codec()
         self.dt = params.integration.step_s
         self.specs = self._schedule()
-        self._ranges = {s.name: self._signal_ranges(s.name) for s in self.specs}
         self._builders: dict[str, Callable[[], dict[str, float]]] = {
             "VCU_TorqueRequest": self._vcu, "INV_Feedback": self._inv,
             "WheelSpeeds": self._wss, "SuspensionTravel": self._susp, "IMU_Accel": self._imu,
@@ -170,12 +169,6 @@ class PlantNode:
         self._due = [[spec for spec, every in out if k % every == 0] for k in range(cycle)]
         return [spec for spec, _ in out]
 
-    def _signal_ranges(self, name: str) -> dict[str, tuple[float, float]]:
-        msg = self.codec.db.get_message_by_name(name)
-        return {s.name: (-math.inf if s.minimum is None else float(s.minimum),
-                         math.inf if s.maximum is None else float(s.maximum))
-                for s in msg.signals}
-
     # ---- stepping -------------------------------------------------------------------
     def step_to(self, t: float) -> None:
         """Advance simulated time to `t` (whole steps), sending the frames that fall due."""
@@ -234,16 +227,11 @@ class PlantNode:
     def _emit(self) -> None:
         for spec in self._due[self.k % len(self._due)]:
             name = spec.name
-            values = self._builders[name]()
-            rng = self._ranges[name]
-            for key, v in values.items():
-                lo, hi = rng[key]
-                if not lo <= v <= hi:
-                    values[key] = min(max(v, lo), hi)
+            values = self._builders[name]()  # held to the DBC ranges as they are packed
             if spec.protected:
                 msg = self._protected(spec, values)
-            else:  # values are already clipped to the DBC ranges
-                msg = self.codec.encode(name, values, timestamp=self.t)
+            else:
+                msg = self.codec.encode_saturated(name, values, self.t)
             try:
                 self.bus.send(msg)
                 self.frames_sent += 1
@@ -261,7 +249,7 @@ class PlantNode:
         key = (spec.name, counter, *values.values())
         data = self._payloads.get(key)
         if data is None:
-            msg = self.codec.encode(spec.name, values, timestamp=self.t, counter=counter)
+            msg = self.codec.encode_saturated(spec.name, values, self.t, counter)
             if len(self._payloads) > _PAYLOAD_CACHE:
                 self._payloads.clear()
             self._payloads[key] = bytes(msg.data)

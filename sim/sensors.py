@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from gateway.common.route import RouteMap
+from gateway.common.route import RouteMap, point_to_latlon_min
 from sim.params import GpsParams, ImuParams, WheelSpeedSensorParams
 
 FloatArray = NDArray[np.float64]
@@ -173,9 +173,9 @@ class Gps:
         drive = math.sqrt(1.0 - self.phi**2) * p.position_noise_m
         self.err = (self.phi * self.err[0] + drive * noise[0],
                     self.phi * self.err[1] + drive * noise[1])
-        east, north = self.route.position(station)
-        lat, lon = self.route.to_latlon_min(float(east) + self.err[0],
-                                            float(north) + self.err[1])
+        east, north = self.route.point_at(station)
+        lat, lon = point_to_latlon_min(east + self.err[0], north + self.err[1],
+                                       self.route.base_lat_deg, self.route.base_lon_deg)
         heading = (self.route.heading_deg(station) + p.heading_noise_deg * noise[2]) % 360.0
         speed_kn = max(speed + p.speed_noise_m_s * noise[3], 0.0)
         tow = (p.start_time_of_week_s + epoch) % (7 * SECONDS_PER_DAY)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import can
@@ -210,6 +211,46 @@ def test_layout_declines_what_it_does_not_take(codec: Codec) -> None:
     assert layout.encode({**vals, "WheelSpeedFL": 161.0}) is None  # out of range
     assert layout.encode({k: v for k, v in vals.items() if k != "WheelSpeedFL"}) is None
     assert layout.encode({**vals, "Other": 0.0}) is None
+
+
+@pytest.mark.parametrize("name", _FAST)
+@settings(max_examples=200, deadline=None)
+@given(data=st.data())
+def test_saturated_encode_equals_encode_of_held_values(name: str, data: st.DataObject) -> None:
+    """Values beyond the DBC range (sensor saturation) are sent as its ends: the frame is
+    `encode`'s of the held values, counter and CRC included."""
+    codec = Codec()
+    msg_def = codec.db.get_message_by_name(name)
+    e2e = {"AliveCounter", "CRC"}
+    values = {}
+    for s in msg_def.signals:
+        if s.name not in e2e:
+            lo, hi = float(s.minimum), float(s.maximum)
+            span = hi - lo or 1.0
+            values[s.name] = data.draw(st.floats(lo - span, hi + span), s.name)
+    counter = data.draw(st.integers(0, 14), "counter")
+    held = {k: min(max(v, float(msg_def.get_signal_by_name(k).minimum)),
+                   float(msg_def.get_signal_by_name(k).maximum)) for k, v in values.items()}
+    spec = codec.table.by_name[name]
+    ref = codec.encode(name, held, timestamp=1.5, counter=counter if spec.protected else None)
+    got = codec.encode_saturated(name, values, 1.5, counter)
+    assert bytes(got.data) == bytes(ref.data)
+    assert (got.arbitration_id, got.dlc, got.timestamp) == (ref.arbitration_id, ref.dlc, 1.5)
+
+
+def test_saturated_encode_refuses_what_encode_refuses(codec: Codec) -> None:
+    vals = _midrange(codec, "WheelSpeeds")
+    held = codec.encode_saturated("WheelSpeeds", {**vals, "WheelSpeedFL": 1e9}, 0.0)
+    assert held.data == codec.encode("WheelSpeeds", {**vals, "WheelSpeedFL": 160.0}).data
+    with pytest.raises(CodecError):  # not a number: no end of the range to hold it to
+        codec.encode_saturated("WheelSpeeds", {**vals, "WheelSpeedFL": math.nan}, 0.0)
+    with pytest.raises(CodecError):
+        codec.encode_saturated("WheelSpeeds", {k: v for k, v in vals.items()
+                                               if k != "WheelSpeedFL"}, 0.0)
+    with pytest.raises(CodecError):
+        codec.encode_saturated("WheelSpeeds", {**vals, "Other": 0.0}, 0.0)
+    with pytest.raises(CodecError):
+        codec.encode_saturated("NoSuchMessage", {}, 0.0)
 
 
 def test_layouts_only_where_every_value_in_range_packs(tmp_path: Path) -> None:

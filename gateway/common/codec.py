@@ -83,6 +83,9 @@ _Dec = tuple[str, int, int, int, float, float, float, float]
 _Enc = tuple[str, float, float, float, float, int, int]
 
 
+_E2E_SIGNALS = frozenset(("AliveCounter", "CRC"))
+
+
 def _shift(sig: cantools.database.can.Signal, length: int) -> int:
     """The signal's least significant bit in the payload read as one integer in the
     signal's byte order (a big-endian signal's DBC start bit is its most significant)."""
@@ -104,6 +107,7 @@ class Layout:
         self.names = frozenset(s.name for s in msg_def.signals)
         self.dec: list[_Dec] = []
         self.enc: list[_Enc] = []
+        self.sat: list[_Enc] = []  # as enc, with the DBC range itself
         for sig in msg_def.signals:
             conv = sig.conversion
             scale, offset = float(conv.scale), float(conv.offset)
@@ -116,6 +120,32 @@ class Layout:
             tol = abs(scale) * 1e-6  # cantools' own range tolerance on encode
             self.enc.append((sig.name, cast(float, sig.minimum) - tol,
                              cast(float, sig.maximum) + tol, offset, scale, mask, shift))
+            self.sat.append((sig.name, -math.inf if sig.minimum is None else sig.minimum,
+                             math.inf if sig.maximum is None else sig.maximum, offset,
+                             scale, mask, shift))
+        self.n_values = len(self.names - _E2E_SIGNALS)
+
+    def encode_saturated(self, values: Mapping[str, float], counter: int
+                         ) -> bytearray | None:
+        """The payload of `values` each held to its DBC range (a sensor's saturated
+        output: [minimum, maximum], then packed as `encode` packs), with `counter` as
+        AliveCounter and CRC 0 where the message has them; None when `values` is not
+        exactly the other signals or a value is not a number."""
+        if len(values) != self.n_values:
+            return None
+        word = 0
+        try:
+            for name, lo, hi, offset, scale, mask, shift in self.sat:
+                v = (values[name] if name not in _E2E_SIGNALS
+                     else counter if name == "AliveCounter" else 0)
+                if not lo <= v <= hi:
+                    v = min(max(v, lo), hi)
+                    if not lo <= v <= hi:  # not a number
+                        return None
+                word |= (round((v - offset) / scale) & mask) << shift
+        except KeyError:
+            return None
+        return bytearray(word.to_bytes(self.length, self.order))
 
     @staticmethod
     def fits(msg_def: cantools.database.can.Message) -> bool:
@@ -222,6 +252,25 @@ class Codec:
                 payload = bytearray(msg_def.encode(data, strict=True))
             except (cantools.database.EncodeError, KeyError, ValueError) as exc:
                 raise CodecError(f"{name}: {exc}") from exc
+        if spec.protected:
+            payload[0] = crc8(spec.frame_id, payload)
+        return can.Message(arbitration_id=spec.frame_id, data=payload, is_extended_id=False,
+                           timestamp=timestamp, dlc=spec.dlc)
+
+    def encode_saturated(self, name: str, values: Mapping[str, float], timestamp: float,
+                         counter: int = 0) -> can.Message:
+        """The frame of `values` each held to its DBC range (what a sensor whose reading
+        leaves its range sends), in one pass; a protected message takes `counter` (the
+        sender's own sequence) and its CRC. Anything the precompiled layout does not take
+        goes through `encode` after the same saturation (which raises as it does)."""
+        spec = self.table.by_name.get(name)
+        fast = self._fast.get(name)
+        payload = fast.encode_saturated(values, counter) if fast is not None else None
+        if spec is None or payload is None:
+            rng = self._range_of.get(name, {})
+            held = {k: min(max(v, rng[k][0]), rng[k][1]) if k in rng else v
+                    for k, v in values.items()}
+            return self.encode(name, held, timestamp, counter)
         if spec.protected:
             payload[0] = crc8(spec.frame_id, payload)
         return can.Message(arbitration_id=spec.frame_id, data=payload, is_extended_id=False,

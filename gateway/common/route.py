@@ -42,6 +42,17 @@ _GEODETIC_ITERATIONS = 4
 FloatArray = NDArray[np.float64]
 
 
+def _interp1(x: float, xp: list[float], fp: list[float], j: int) -> float:
+    """np.interp of one point given j = bisect_right(xp, x) - 1: the same formula and
+    the same ends (held), so the same float."""
+    if j < 0:
+        return fp[0]
+    if j >= len(xp) - 1 or xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return slope * (x - xp[j]) + fp[j]
+
+
 class RouteError(ValueError):
     """A route map is malformed; the message names the file (or 'route') and the problem."""
 
@@ -174,10 +185,23 @@ class RouteMap:
         s = np.asarray(station, dtype=np.float64)
         return (np.interp(s, self.station, self.z_left), np.interp(s, self.station, self.z_right))
 
+    @functools.cached_property
+    def _polyline(self) -> tuple[list[float], list[float], list[float]]:
+        """Stations, east and north as float lists (the columns never change)."""
+        return self.station.tolist(), self.east.tolist(), self.north.tolist()
+
+    def point_at(self, station: float) -> tuple[float, float]:
+        """`position` of one station, in floats (one GPS epoch: numpy's per-call cost is
+        most of the work for one point); np.interp's formula, so the same numbers."""
+        st, east, north = self._polyline
+        j = bisect.bisect_right(st, station) - 1
+        return _interp1(station, st, east, j), _interp1(station, st, north, j)
+
     def heading_deg(self, station: float) -> float:
         """Direction of travel at `station`, degrees clockwise from north in [0, 360)."""
-        i = min(max(int(np.searchsorted(self.station, station)) - 1, 0), self.station.size - 2)
-        de, dn = self.east[i + 1] - self.east[i], self.north[i + 1] - self.north[i]
+        st, east, north = self._polyline
+        i = min(max(bisect.bisect_left(st, station) - 1, 0), len(st) - 2)
+        de, dn = east[i + 1] - east[i], north[i + 1] - north[i]
         return math.degrees(math.atan2(de, dn)) % 360.0
 
     def project_near(self, east: float, north: float, near_station: float,
@@ -312,6 +336,29 @@ def fix_to_enu(lat_min: float, lon_min: float, base_lat_deg: float,
     (x0, y0, z0), e, nv, _ = _frame(float(base_lat_deg), float(base_lon_deg))
     dx, dy, dz = x - x0, y - y0, z - z0
     return dx * e[0] + dy * e[1] + dz * e[2], dx * nv[0] + dy * nv[1] + dz * nv[2]
+
+
+def point_to_latlon_min(east: float, north: float, base_lat_deg: float,
+                        base_lon_deg: float) -> tuple[float, float]:
+    """`enu_to_latlon_min` of one point, in floats (the plant's GPS epoch)."""
+    (x0, y0, z0), e, n, u = _frame(float(base_lat_deg), float(base_lon_deg))
+    px = x0 + east * e[0] + north * n[0]
+    py = y0 + east * e[1] + north * n[1]
+    pz = z0 + east * e[2] + north * n[2]
+    ia2, ib2 = 1.0 / WGS84_A**2, 1.0 / WGS84_B**2
+    qa = (u[0] ** 2 + u[1] ** 2) * ia2 + u[2] ** 2 * ib2
+    qb = 2.0 * ((px * u[0] + py * u[1]) * ia2 + pz * u[2] * ib2)
+    qc = (px * px + py * py) * ia2 + pz * pz * ib2 - 1.0
+    h = (-qb + math.sqrt(qb * qb - 4.0 * qa * qc)) / (2.0 * qa)
+    x, y, z = px + h * u[0], py + h * u[1], pz + h * u[2]
+    lon = math.atan2(y, x)
+    p = math.hypot(x, y)
+    lat = math.atan2(z, p * (1.0 - WGS84_E2))
+    for _ in range(_GEODETIC_ITERATIONS):
+        sl = math.sin(lat)
+        nn = WGS84_A / math.sqrt(1.0 - WGS84_E2 * sl * sl)
+        lat = math.atan2(z + WGS84_E2 * nn * sl, p)
+    return math.degrees(lat) * 60.0, math.degrees(lon) * 60.0
 
 
 def latlon_min_to_enu(lat_min: ArrayLike, lon_min: ArrayLike, base_lat_deg: float,

@@ -177,6 +177,20 @@ class FlakyBus(can.BusABC):
         return None, False
 
 
+class RecordingBus(can.BusABC):
+    """A bus that keeps what is sent and never receives."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="recording")
+        self.sent: list[can.Message] = []
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.sent.append(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[None, bool]:
+        return None, False
+
+
 def test_send_errors_are_counted_and_survived(params: PlantParams) -> None:
     bus = FlakyBus()
     node = PlantNode(params, load_scenario("step"), bus)
@@ -197,3 +211,29 @@ def test_truth_record(params: PlantParams) -> None:
     assert np.all(np.diff(tr.station) >= 0.0)
     assert tr.torque_request[0] == pytest.approx(57.0)
     assert tr.comfort_enable[0] == 1.0
+
+
+def test_a_reading_beyond_its_dbc_range_is_sent_as_the_range_end(params: PlantParams) -> None:
+    """A sensor saturates: a wheel speed or travel beyond what the frame can carry goes on
+    the bus as the DBC's limit (the receive checks then see a valid, saturated frame)."""
+    bus = RecordingBus()
+    node = PlantNode(params, load_scenario("step"), bus)
+    node.step_to(0.1)
+    node._builders["WheelSpeeds"] = lambda: {"WheelSpeedFL": 1e6, "WheelSpeedFR": -1e6,
+                                             "WheelSpeedRL": 20.0, "WheelSpeedRR": 20.0}
+    node._builders["SuspensionTravel"] = lambda: {"SuspTravelFL": -1e4, "SuspTravelFR": 0.0,
+                                                  "SuspTravelRL": 1e4, "SuspTravelRR": 1.5}
+    bus.sent.clear()
+    node.step_to(0.11)
+    codec = Codec()
+    got = {d.name: d.values for m in bus.sent
+           if isinstance(d := codec.decode(m), Decoded)}
+    ws, travel = got["WheelSpeeds"], got["SuspensionTravel"]
+    wdef = codec.db.get_message_by_name("WheelSpeeds")
+    tdef = codec.db.get_message_by_name("SuspensionTravel")
+    assert ws["WheelSpeedFL"] == wdef.get_signal_by_name("WheelSpeedFL").maximum
+    assert ws["WheelSpeedFR"] == wdef.get_signal_by_name("WheelSpeedFR").minimum
+    assert ws["WheelSpeedRL"] == pytest.approx(20.0)
+    assert travel["SuspTravelFL"] == tdef.get_signal_by_name("SuspTravelFL").minimum
+    assert travel["SuspTravelRL"] == tdef.get_signal_by_name("SuspTravelRL").maximum
+    assert travel["SuspTravelRR"] == pytest.approx(1.5, abs=0.05)

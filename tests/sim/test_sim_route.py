@@ -179,3 +179,22 @@ def test_fix_to_enu_equals_the_array_form() -> None:
     for i in range(lat.size):
         e, n = rt.fix_to_enu(float(lat[i]), float(lon[i]), 51.0, -0.5)
         assert abs(e - ea[i]) < 1e-9 and abs(n - na[i]) < 1e-9
+
+
+def test_point_forms_equal_the_array_forms_exactly() -> None:
+    """The plant's GPS epoch in floats gives the very numbers of the numpy forms (the
+    frames, and so the traces, do not change with the form)."""
+    rng = np.random.default_rng(4)
+    s = np.cumsum(rng.uniform(0.1, 2.0, 200))
+    r = RouteMap(s, np.cumsum(rng.normal(0, 1, 200)), np.cumsum(rng.normal(1, 1, 200)),
+                 np.zeros(200), np.zeros(200), *BASE)
+    probes = np.concatenate([rng.uniform(s[0] - 3.0, s[-1] + 3.0, 500), s[:20], s[-1:]])
+    for x in probes.tolist():
+        east, north = r.position(x)
+        assert r.point_at(x) == (float(east), float(north))
+        i = min(max(int(np.searchsorted(r.station, x)) - 1, 0), r.station.size - 2)
+        de, dn = r.east[i + 1] - r.east[i], r.north[i + 1] - r.north[i]
+        assert r.heading_deg(x) == math.degrees(math.atan2(de, dn)) % 360.0
+    for e, n in rng.uniform(-3000.0, 3000.0, (300, 2)).tolist():
+        lat, lon = rt.enu_to_latlon_min(e, n, *BASE)
+        assert rt.point_to_latlon_min(e, n, *BASE) == (float(lat), float(lon))
