@@ -79,12 +79,12 @@ class Inverter:
         self._hist.append(self.command)
         return self.command
 
-    def delayed(self, offsets_s: FloatArray) -> FloatArray:
+    def delayed(self, offsets_s: tuple[float, ...]) -> FloatArray:
         """The command in force `delay_s` before each of `offsets_s` into the current step.
 
         Zero-order hold: the command of a step holds from its start to the next step's.
         """
-        key = tuple(float(o) for o in offsets_s)
+        key = offsets_s
         back = self._offsets.get(key)
         if back is None:  # steps back into the history, for each offset
             back = [max(math.floor((o - self.delay_s) / self.step_s + 1e-9), 1 - len(self._hist))

@@ -96,6 +96,7 @@ class PlantNode:
             raise ValueError(f"plant: no signal source for DBC message(s) {missing}")
         n = params.integration.substeps
         self._sub_t: FloatArray = np.arange(n, dtype=np.float64) * (self.dt / n)
+        self._sub_offsets = tuple(self._sub_t.tolist())
         self._edge_t: FloatArray = np.arange(n + 1, dtype=np.float64) * (self.dt / n)
         self._angles: FloatArray = np.zeros((4, n + 1))
         self._gps_period = min((s.period_s for s in self.specs if "VBOX" in s.senders),
@@ -126,7 +127,7 @@ class PlantNode:
                                         0.0, x0[veh.OMEGA:veh.OMEGA + 4])
         self.gps = Gps(sp.gps, scenario.route, self.rng, self._gps_period)
         self.gps.record(0.0, float(x0[veh.XB]), v0)
-        self.wheel_speed = x0[veh.OMEGA:veh.OMEGA + 4].copy()
+        self.wheel_speed: list[float] = x0[veh.OMEGA:veh.OMEGA + 4].tolist()
         self.t = 0.0
         self.k = 0
         self._started = False
@@ -190,7 +191,7 @@ class PlantNode:
         self.inverter.update(self.request, now)
         angles = self._angles  # the wheels' angles at the step's start, then after each substep
         angles[:, 0] = self.vehicle.x[veh.ANGLE:veh.ANGLE + 4]
-        self.vehicle.step(self.inverter.delayed(self._sub_t))
+        self.vehicle.step(self.inverter.delayed(self._sub_offsets))
         self.k += 1
         self.t = round(self.k * self.dt, 9)
         x = self.vehicle.x
@@ -286,8 +287,7 @@ class PlantNode:
                 "TorqueActual": torque, "MotorSpeed": speed}
 
     def _wss(self) -> dict[str, float]:
-        return dict(zip(_WSS, np.asarray(self.wheel_speed, dtype=np.float64).tolist(),
-                        strict=True))
+        return dict(zip(_WSS, self.wheel_speed, strict=True))
 
     def _susp(self) -> dict[str, float]:
         mm = suspension_travel_mm(self.vehicle.suspension_travel(),

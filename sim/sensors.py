@@ -47,6 +47,7 @@ class WheelSpeedSensors:
         self.pitch = 2.0 * math.pi / params.teeth
         err = rng.normal(0.0, params.tooth_pitch_error_rel * self.pitch, (4, params.teeth))
         self.tooth_error = err - err.mean(axis=1, keepdims=True)  # the ring closes
+        self._tooth_error: list[list[float]] = self.tooth_error.tolist()
         self.last_index = [math.floor(a / self.pitch) for a in np.asarray(angles).tolist()]
         self.last_time = [-math.inf] * 4
         self.speed = [0.0] * 4
@@ -58,8 +59,9 @@ class WheelSpeedSensors:
                     self.last_time[k] = now - (a - self.last_index[k] * self.pitch) / w
                     self.speed[k] = w
 
-    def update(self, times: FloatArray, angles: FloatArray) -> FloatArray:
-        """New speeds (rad/s) from wheel angles (4, m) at increasing `times` (m,)."""
+    def update(self, times: FloatArray, angles: FloatArray) -> list[float]:
+        """New speeds (rad/s; FL, FR, RL, RR) from wheel angles (4, m) at increasing
+        `times` (m,)."""
         p, pitch = self.p, self.pitch
         tl = times.tolist()
         now, span_t = tl[-1], tl[-1] - tl[0]
@@ -77,7 +79,7 @@ class WheelSpeedSensors:
                 frac = min(max((target - th[j]) / rise, 0.0), 1.0) if rise > 0.0 else 1.0
                 t_cross = tl[j] + frac * (tl[j + 1] - tl[j])
                 omega = max(abs(th[-1] - th[0]) / span_t, 1e-6)
-                t_edge = t_cross + float(self.tooth_error[k, n1 % p.teeth]) / omega + jitter[k]
+                t_edge = t_cross + self._tooth_error[k][n1 % p.teeth] / omega + jitter[k]
                 t_edge = math.floor(t_edge / res) * res
                 span = t_edge - self.last_time[k]
                 if math.isfinite(span) and span > 0.0:
@@ -89,7 +91,7 @@ class WheelSpeedSensors:
                     self.speed[k] = 0.0
                 elif idle > 0.0:
                     self.speed[k] = min(self.speed[k], pitch / idle)
-        return np.array(self.speed)
+        return list(self.speed)
 
 
 def suspension_travel_mm(travel_m: FloatArray, noise_mm: float,

@@ -97,7 +97,7 @@ def test_total_is_limited_to_the_motor_range(params: PlantParams, codec: Codec,
 
 def test_delay_line(params: PlantParams, codec: Codec) -> None:
     inv = Inverter(params, codec, initial_command=1.0)
-    offsets = np.arange(10, dtype=np.float64) * 0.001
+    offsets = tuple((np.arange(10, dtype=np.float64) * 0.001).tolist())
     delay_steps = round(params.inverter.delay_s / STEP)
     for k in range(30):
         inv.update(2.0 + k, k * STEP)
