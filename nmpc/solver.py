@@ -18,7 +18,8 @@ With `settings.prepare` (the default) the real-time iteration is split as Diehl'
 a preparation and a feedback phase: `prepare()`, called once the correction is on the bus,
 computes J'J and J at the shifted sequence and the parameters of the solve just done
 predicted one period on (the preview read one period further, the pending torques with
-the total just planned: `_predict`); the next solve's first step then only evaluates the
+the total just planned: `preparation_function`, one compiled call); the next solve's
+first step then only evaluates the
 residual r at the new measurements and solves the QP with g = J'r
 (`feedback_step_function`: a fifth of the full step's work).
 A solve that finds no preparation makes it itself first, from the same stored sequence
@@ -45,6 +46,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple, cast
 
@@ -58,6 +60,7 @@ from nmpc.model import ModelParams, steady_state
 from nmpc.ocp import (
     NmpcSettings,
     Ocp,
+    ParamLayout,
     build_ocp,
     correction_bounds,
     make_grid,
@@ -157,6 +160,31 @@ def feedback_step_function(res: ca.Function, qp: ca.Function) -> ca.Function:
                        _box_step(qp, u0, r, h, g, lo, hi))
 
 
+def preparation_function(jac: ca.Function, layout: ParamLayout,
+                         shift: Sequence[int]) -> ca.Function:
+    """(U, P, A) -> (J'J, J, check): the next solve's Gauss-Newton matrices of eq 34
+    (`jac`: `jacobian_function`) at the point predicted from this solve's sequence U and
+    parameters P: U shifted one period (the warm start: U[shift]), P one period on (the
+    preview rows through A, the interpolation of each row at its node time plus the
+    period: eq 44 with the car moved on; the pending torques one on, the total just
+    planned, request plus U[0], last; U[0] as the previous correction). `check` sums J'J:
+    not finite when J is not."""
+    u = ca.MX.sym("u", jac.nnz_in(0))
+    p = ca.MX.sym("p", jac.nnz_in(1))
+    nodes = layout.n_nodes
+    a = ca.MX.sym("a", nodes, nodes)
+    rows_t = ca.reshape(p[layout.preview], ROAD_ROWS, nodes)  # row-major rows, transposed
+    ahead = ca.reshape(ca.mtimes(rows_t, a.T), ROAD_ROWS * nodes, 1)
+    ireq, iprev = layout.torque_request, layout.prev_correction
+    pend = p[layout.pending]
+    if layout.n_pending:
+        pend = ca.vertcat(pend[1:], p[ireq] + u[0])
+    p_next = ca.vertcat(p[:layout.preview.start], ahead, pend, p[ireq], u[0],
+                        p[iprev + 1:])
+    jtj, j = jac(u[[int(i) for i in shift]], p_next)
+    return ca.Function("quadgw_nmpc_prep", [u, p, a], [jtj, j, ca.sum1(ca.vec(jtj))])
+
+
 def _box_step(qp: ca.Function, u0: Any, r: Any, h: Any, g: Any, lo: Any, hi: Any
               ) -> list[Any]:
     """[U1, kkt, check] of the box QP step from U0 (see `rti_step_function`)."""
@@ -214,12 +242,13 @@ def _build(s: NmpcSettings, p: ModelParams, ocp: Ocp | None
     return built
 
 
-def _build_jac(s: NmpcSettings, p: ModelParams) -> ca.Function:
-    """The preparation's (U, P) -> (J'J, J), compiled and shared like `_build`'s (always
-    the compact form: an OCP given in SX has the same Jacobian to rounding)."""
+def _build_prep(s: NmpcSettings, p: ModelParams, layout: ParamLayout,
+                shift: Sequence[int]) -> ca.Function:
+    """The preparation (`preparation_function`), compiled and shared like `_build`'s
+    (always the compact form: an OCP given in SX has the same Jacobian to rounding)."""
     key = _structure_key(s, p)
     if key not in _BUILT_JAC:
-        _BUILT_JAC[key] = compiled(jacobian_function(s, p),
+        _BUILT_JAC[key] = compiled(preparation_function(jacobian_function(s, p), layout, shift),
                                    Path(s.cache_dir) if s.cache_dir else None, s.compile)
     return _BUILT_JAC[key]
 
@@ -242,33 +271,34 @@ class RtiController:
                       {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity(0, n)},
                       qp_options(s.qp_solver, n))
         self._rti = _Buffered(rti_step_function(gn, qp))
-        # the preparation (J'J, J at the last solve's parameters predicted one period on)
-        # and the feedback step, over the full step's parameters and box, and the one's
-        # matrices the other's input
-        self._prep: _Buffered | None = None
-        self._fb: _Buffered | None = None
-        if s.prepare:
-            rti_args = self._rti.args
-            self._fb = _Buffered(feedback_step_function(res, qp),
-                                 args={1: rti_args[1], 4: rti_args[2], 5: rti_args[3]})
-            self._prep = _Buffered(_build_jac(s, self.params),
-                                   res={0: self._fb.args[2], 1: self._fb.args[3]})
         self._prepared = False  # the next solve's matrices are ready
         self._solved = False  # a solve's sequence and parameters to prepare from
         self._delay = s.delay(self.params)
         self._delay_h = o.grid.delay_intervals(self._delay)
         self._lag = float(getattr(self.params, "motor_lag", 1.0))
         self._times = o.grid.node_times_for(self._delay)
-        self._ahead = self._ahead_matrix() if s.prepare else np.zeros((0, 0))
         self._starts = np.array(o.grid.control_starts)
         self._shift = shift_index(self._starts, s.loop_dt)
+        self._u = np.zeros(n)
+        # the preparation (J'J, J at the last solve's sequence and parameters predicted
+        # one period on: it reads them where the solve leaves them) and the feedback step
+        # (over the full step's parameters and box; the preparation's matrices its input)
+        self._prep: _Buffered | None = None
+        self._fb: _Buffered | None = None
+        if s.prepare:
+            rti_args = self._rti.args
+            self._fb = _Buffered(feedback_step_function(res, qp),
+                                 args={1: rti_args[1], 4: rti_args[2], 5: rti_args[3]})
+            self._prep = _Buffered(_build_prep(s, self.params, o.layout, self._shift.tolist()),
+                                   args={0: self._u, 1: rti_args[1]},
+                                   res={0: self._fb.args[2], 1: self._fb.args[3]})
+            self._set_ahead()
         lay = o.layout
         self._slots = (lay.x0, lay.preview, lay.pending, lay.torque_request,
                        lay.prev_correction, lay.weights, lay.speed_offset, lay.delay_h,
                        lay.motor_lag)
         self._weights = weight_vector(s)
         self._budget_ms = s.budget_ms
-        self._u = np.zeros(n)
         self.failures: dict[str, int] = {}
         self._last_log: dict[str, float] = {}
         self._warm_up()
@@ -332,8 +362,7 @@ class RtiController:
         self._times = self.ocp.grid.node_times_for(delay)
         self._delay, self._lag = float(delay), float(lag)
         self._prepared = self._solved = False  # matrices of the former powertrain
-        if self._prep is not None:
-            self._ahead = self._ahead_matrix()
+        self._set_ahead()
 
     @property
     def preview_shape(self) -> tuple[int, int]:
@@ -356,16 +385,14 @@ class RtiController:
     def prepare(self) -> None:
         """The preparation phase of the next solve (with `settings.prepare`; else nothing):
         J'J and J at the shifted sequence and the last solve's parameters one period on
-        (`_predict`). Call it once the correction is sent; never raises (a failed
+        (`preparation_function`). Call it once the correction is sent; never raises (a failed
         preparation is made again, and fails the same way, in the next solve)."""
         prep = self._prep
         if prep is None or self._prepared or not self._solved:
             return
         try:
-            self._predict(prep.args[1])
-            prep.args[0][:] = self._u[self._shift]
             prep.eval()
-            self._prepared = math.isfinite(prep.res[0].sum() + prep.res[1].sum())
+            self._prepared = math.isfinite(prep.res[2][0])
         except Exception:  # the next solve takes the full step instead
             self._prepared = False
 
@@ -425,24 +452,15 @@ class RtiController:
         """Box on every correction for this request (eq 38 and +-corr_max)."""
         return correction_bounds(torque_request, self.settings, self.params)
 
-    def _predict(self, p: FloatArray) -> None:
-        """The last solve's parameters one period on, into `p`: the preview (eq 44) at its
-        node times plus the period, the car having moved on (`_ahead`), the pending
-        torques with the total just planned, and that correction as the previous one."""
-        _, iroad, ipend, ireq, iprev = self._slots[:5]
-        p[:] = self._rti.args[1]
-        rows = p[iroad].reshape(self.preview_shape)
-        rows[:] = self._ahead @ rows
-        u0 = float(self._u[0])
-        pend = p[ipend]
-        if pend.size:  # none without a delay to compensate
-            pend[:-1] = pend[1:].copy()
-            pend[-1] = float(p[ireq]) + u0
-        p[iprev] = u0
+    def _set_ahead(self) -> None:
+        """The preparation's interpolation of the preview rows one period on, for the
+        node times of the delay compensated now (column-major, as CasADi reads it)."""
+        if self._prep is not None:
+            self._prep.args[2][:] = self._ahead_matrix().ravel(order="F")
 
     def _ahead_matrix(self) -> FloatArray:
         """The linear interpolation, held beyond the last node, of preview rows at their
-        node times onto those times plus one period (`_predict`)."""
+        node times onto those times plus one period (`preparation_function`'s A)."""
         t = self._times
         tu, first = np.unique(t, return_index=True)
         out = np.zeros((t.size, t.size))

@@ -326,7 +326,17 @@ def test_a_failed_preparation_leaves_the_full_step(ctrl: RtiController,
         c.solve(*case, 0.0)
     prep = split._prep
     assert prep is not None
-    monkeypatch.setattr(prep, "eval", lambda: prep.res[0].fill(np.nan))
+    x0 = split._rti.args[1][0]
+    split._rti.args[1][0] = np.nan  # the stored parameters not finite: nor is J
+    split.prepare()
+    assert not split._prepared
+    split._rti.args[1][0] = x0
+
+    def non_finite() -> None:
+        prep.res[0].fill(np.nan)
+        prep.res[2].fill(np.nan)
+
+    monkeypatch.setattr(prep, "eval", non_finite)
     split.prepare()
     assert not split._prepared
     np.testing.assert_allclose(split.solve(*case, 0.0).sequence, full.solve(*case, 0.0).sequence,
