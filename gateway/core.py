@@ -48,6 +48,7 @@ NEEDED: Mapping[str, FaultBit] = {
 }
 _E2E_KINDS = (FrameError.BAD_CRC, FrameError.COUNTER_REPEATED, FrameError.COUNTER_JUMPED)
 INVERTER_FAULT_STATE = 4
+_SENSOR_FAULTS = FaultBit.WHEEL_SPEED | FaultBit.SUSPENSION
 
 
 @dataclass(frozen=True)
@@ -150,7 +151,9 @@ class GatewayCore:
 
         `extra` carries faults the caller saw (loop overrun, transmit error).
         """
-        faults = self._input_faults(now) | extra
+        faults = self._input_faults(now)
+        if extra is not FaultBit.NONE:  # (Flag operators are Python code: spared when clean)
+            faults |= extra
         req = self.store.get("VCU_TorqueRequest")
         torque_request = req.decoded.values["TorqueRequest"] if req else 0.0
         enable = bool(req.decoded.values["ComfortEnable"]) if req else False
@@ -162,7 +165,7 @@ class GatewayCore:
         if not loc.valid:
             faults |= FaultBit.LOCALISATION
         out = ControlOutput(0.0, True, "idle")
-        may_act = (est is not None and not faults and enable
+        may_act = (est is not None and faults is FaultBit.NONE and enable
                    and self.safety.state in (GwState.STANDBY, GwState.ACTIVE))
         if may_act and est is not None:
             preview = self.sampler.sample(loc.station, est.speed)
@@ -182,7 +185,8 @@ class GatewayCore:
         if self.tracker is not None:
             self._track(self.tracker, now, torque_request + (corr if active else 0.0))
         self._account(now, faults, corr, out, loc)
-        self._faults_unreported |= faults
+        if faults is not FaultBit.NONE:
+            self._faults_unreported |= faults
         frames = [self.codec.encode("GW_TorqueCorrection", {
             "TorqueCorrection": round(corr, 2), "CorrectionActive": int(active)}, timestamp=now)]
         if self.counters.cycles % self.status_every == 0:
@@ -259,7 +263,7 @@ class GatewayCore:
     def _estimate(self, faults: FaultBit) -> Estimate | None:
         ws, susp = self.store.get("WheelSpeeds"), self.store.get("SuspensionTravel")
         inv = self.store.get("INV_Feedback")
-        if faults & (FaultBit.WHEEL_SPEED | FaultBit.SUSPENSION) or not (ws and susp and inv):
+        if (faults is not FaultBit.NONE and faults & _SENSOR_FAULTS) or not (ws and susp and inv):
             self.estimator.reset()
             return None
         w, s = ws.decoded.values, susp.decoded.values

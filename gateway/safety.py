@@ -79,7 +79,8 @@ class SafetyState:
 def step_state(prev: SafetyState, inp: SafetyInputs, now: float,
                cfg: SafetyConfig) -> SafetyState:
     """One transition of the gateway state machine."""
-    hard = inp.faults & HARD_FAULTS
+    # (an Enum Flag's operators are Python code: a clean cycle, the usual one, skips them)
+    hard = inp.faults is not FaultBit.NONE and inp.faults & HARD_FAULTS
     if hard:
         if prev.state is GwState.INIT and not inp.have_inputs:
             return SafetyState(GwState.INIT, prev.last_fault_t)
@@ -89,7 +90,7 @@ def step_state(prev: SafetyState, inp: SafetyInputs, now: float,
     if not inp.have_inputs:
         return SafetyState(GwState.INIT, prev.last_fault_t)
     speed_kmh = inp.speed_mps * 3.6
-    allowed = (inp.enable and not inp.faults
+    allowed = (inp.enable and inp.faults is FaultBit.NONE
                and cfg.speed_min_kmh <= speed_kmh <= cfg.speed_max_kmh)
     return SafetyState(GwState.ACTIVE if allowed else GwState.STANDBY, prev.last_fault_t)
 

@@ -249,6 +249,9 @@ def test_saturated_encode_refuses_what_encode_refuses(codec: Codec) -> None:
                                                if k != "WheelSpeedFL"}, 0.0)
     with pytest.raises(CodecError):
         codec.encode_saturated("WheelSpeeds", {**vals, "Other": 0.0}, 0.0)
+    renamed = {("Other" if k == "WheelSpeedFL" else k): v for k, v in vals.items()}
+    with pytest.raises(CodecError):  # as many values as signals, one of them unknown
+        codec.encode_saturated("WheelSpeeds", renamed, 0.0)
     with pytest.raises(CodecError):
         codec.encode_saturated("NoSuchMessage", {}, 0.0)
 

@@ -228,6 +228,8 @@ class Codec:
                                   math.inf if s.maximum is None else s.maximum)
                                  for s in m.signals] for m in self.db.messages}
         self._range_of = {m: {n: (lo, hi) for n, lo, hi in r} for m, r in self._ranges.items()}
+        # per standard frame id: the table row and the precompiled layout, one lookup
+        self._rx = {s.frame_id: (s, self._fast.get(s.name)) for s in self.table}
         self._tx_counter: dict[str, int] = {}
 
     def encode(self, name: str, values: Mapping[str, float], timestamp: float = 0.0,
@@ -285,10 +287,11 @@ class Codec:
         fid = msg.arbitration_id
         if msg.is_error_frame or msg.is_remote_frame:
             return BadFrame(FrameError.NOT_DATA, fid, None, "error or remote frame", now), None
-        spec = None if msg.is_extended_id else self.table.by_id.get(fid)
-        if spec is None:
+        row = None if msg.is_extended_id else self._rx.get(fid)
+        if row is None:
             ext = "extended " if msg.is_extended_id else ""
             return BadFrame(FrameError.UNKNOWN_ID, fid, None, f"{ext}id 0x{fid:X}", now), None
+        spec, fast = row
         data = bytes(msg.data)
         if msg.dlc != spec.dlc or len(data) != spec.dlc:
             detail = f"dlc {msg.dlc} len {len(data)}, expected {spec.dlc}"
@@ -298,7 +301,6 @@ class Codec:
             if data[0] != expected:
                 detail = f"crc 0x{data[0]:02X}, expected 0x{expected:02X}"
                 return BadFrame(FrameError.BAD_CRC, fid, spec.name, detail, now), None
-        fast = self._fast.get(spec.name)
         if fast is not None:
             vals, bad = fast.decode_checked(data)
         else:
@@ -392,9 +394,10 @@ class RxChecker:
             state.reset()
         self._last_rx[dec.name] = now
         verdict = state.update(counter)
-        kind = _COUNTER_ERRORS.get(verdict)
-        if kind is not None:
-            return BadFrame(kind, spec.frame_id, dec.name, f"counter {counter}", now)
+        if verdict is not CounterVerdict.OK and verdict is not CounterVerdict.FIRST:
+            # (by identity: an Enum's hash is Python code, this runs for every frame)
+            return BadFrame(_COUNTER_ERRORS[verdict], spec.frame_id, dec.name,
+                            f"counter {counter}", now)
         if not state.valid:
             return BadFrame(FrameError.COUNTER_JUMPED, spec.frame_id, dec.name,
                             f"counter score {state.score}", now)
