@@ -162,27 +162,22 @@ def feedback_step_function(res: ca.Function, qp: ca.Function) -> ca.Function:
 
 def preparation_function(jac: ca.Function, layout: ParamLayout,
                          shift: Sequence[int]) -> ca.Function:
-    """(U, P, A) -> (J'J, J, check): the next solve's Gauss-Newton matrices of eq 34
+    """(U, P, R) -> (J'J, J, check): the next solve's Gauss-Newton matrices of eq 34
     (`jac`: `jacobian_function`) at the point predicted from this solve's sequence U and
     parameters P: U shifted one period (the warm start: U[shift]), P one period on (the
-    preview rows through A, the interpolation of each row at its node time plus the
-    period: eq 44 with the car moved on; the pending torques one on, the total just
-    planned, request plus U[0], last; U[0] as the previous correction). `check` sums J'J:
-    not finite when J is not."""
+    preview rows R, read one period further along their node times: eq 44 with the car
+    moved on; the pending torques one on, the total just planned, request plus U[0],
+    last; U[0] as the previous correction). `check` sums J'J: not finite when J is not."""
     u = ca.MX.sym("u", jac.nnz_in(0))
     p = ca.MX.sym("p", jac.nnz_in(1))
-    nodes = layout.n_nodes
-    a = ca.MX.sym("a", nodes, nodes)
-    rows_t = ca.reshape(p[layout.preview], ROAD_ROWS, nodes)  # row-major rows, transposed
-    ahead = ca.reshape(ca.mtimes(rows_t, a.T), ROAD_ROWS * nodes, 1)
+    rows = ca.MX.sym("r", layout.preview.stop - layout.preview.start)
     ireq, iprev = layout.torque_request, layout.prev_correction
     pend = p[layout.pending]
     if layout.n_pending:
         pend = ca.vertcat(pend[1:], p[ireq] + u[0])
-    p_next = ca.vertcat(p[:layout.preview.start], ahead, pend, p[ireq], u[0],
-                        p[iprev + 1:])
+    p_next = ca.vertcat(p[:layout.preview.start], rows, pend, p[ireq], u[0], p[iprev + 1:])
     jtj, j = jac(u[[int(i) for i in shift]], p_next)
-    return ca.Function("quadgw_nmpc_prep", [u, p, a], [jtj, j, ca.sum1(ca.vec(jtj))])
+    return ca.Function("quadgw_nmpc_prep", [u, p, rows], [jtj, j, ca.sum1(ca.vec(jtj))])
 
 
 def _box_step(qp: ca.Function, u0: Any, r: Any, h: Any, g: Any, lo: Any, hi: Any
@@ -292,7 +287,12 @@ class RtiController:
             self._prep = _Buffered(_build_prep(s, self.params, o.layout, self._shift.tolist()),
                                    args={0: self._u, 1: rti_args[1]},
                                    res={0: self._fb.args[2], 1: self._fb.args[3]})
-            self._set_ahead()
+        shape = self.preview_shape
+        # views: the last solve's preview rows, and the preparation's input of them ahead
+        self._rows = self._rti.args[1][o.layout.preview].reshape(shape)
+        self._rows_ahead = (self._prep.args[2] if self._prep is not None
+                            else np.zeros(shape[0] * shape[1])).reshape(shape)
+        self._set_ahead()
         lay = o.layout
         self._slots = (lay.x0, lay.preview, lay.pending, lay.torque_request,
                        lay.prev_correction, lay.weights, lay.speed_offset, lay.delay_h,
@@ -390,7 +390,8 @@ class RtiController:
         prep = self._prep
         if prep is None or self._prepared or not self._solved:
             return
-        try:
+        try:  # the preview rows one period on: one BLAS product, the rest compiled
+            np.matmul(self._ahead, self._rows, out=self._rows_ahead)
             prep.eval()
             self._prepared = math.isfinite(prep.res[2][0])
         except Exception:  # the next solve takes the full step instead
@@ -454,9 +455,8 @@ class RtiController:
 
     def _set_ahead(self) -> None:
         """The preparation's interpolation of the preview rows one period on, for the
-        node times of the delay compensated now (column-major, as CasADi reads it)."""
-        if self._prep is not None:
-            self._prep.args[2][:] = self._ahead_matrix().ravel(order="F")
+        node times of the delay compensated now."""
+        self._ahead = self._ahead_matrix() if self._prep is not None else np.zeros((0, 0))
 
     def _ahead_matrix(self) -> FloatArray:
         """The linear interpolation, held beyond the last node, of preview rows at their

@@ -363,6 +363,19 @@ def test_a_new_powertrain_drops_the_preparation(ctrl: RtiController) -> None:
     assert not c._prepared
 
 
+def test_the_preparation_reads_and_writes_the_solve_buffers_in_place(ctrl: RtiController
+                                                                     ) -> None:
+    """The preparation's inputs are views of what the solve leaves (no copies to go
+    stale): its sequence, its parameters and the preview rows in them."""
+    c = variant(ctrl, prepare=True)
+    prep = c._prep
+    assert prep is not None
+    assert np.shares_memory(prep.args[0], c._u)
+    assert np.shares_memory(prep.args[1], c._rti.args[1])
+    assert np.shares_memory(c._rows, c._rti.args[1])
+    assert np.shares_memory(c._rows_ahead, prep.args[2])
+
+
 def test_buffers_of_the_wrong_size_are_refused() -> None:
     u = ca.MX.sym("u", 3)
     fn = ca.Function("f", [u], [2 * u])
