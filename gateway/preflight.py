@@ -66,8 +66,11 @@ def load_route(cfg: GatewayConfig, source: str) -> RouteMap | None:
         if cfg.controller.kind == "passive":
             return None
         raise ConfigError(source, "route.map",
-                          "a route map CSV file (the NMPC's preview needs one; "
-                          "write one with `quadgw plant --write-route FILE`)")
+                          "a route map CSV file (the NMPC's preview needs one on the bus; "
+                          "write one with `quadgw plant --write-route FILE`. The lockstep "
+                          "tools, `quadgw demo`, `sweep`, `tune`, `bench` and `study "
+                          "robustness`, take each scenario's own route and run this file as "
+                          "it is)")
     try:
         return RouteMap.load(cfg.route.map)
     except (OSError, ValueError) as exc:

@@ -120,3 +120,16 @@ def test_log_leaves_no_file_when_the_bus_cannot_open(
     line = _one_line(capsys)
     assert "no CAN interface 'vcan95'" in line and "modprobe vcan" in line
     assert not out.exists()
+
+
+def test_a_config_without_a_route_runs_in_lockstep(tmp_path: Path) -> None:
+    """What the error line says: the lockstep tools take the scenario's route."""
+    from gateway.config import load_config
+    from gateway.tools.lockstep import run_lockstep
+    from sim.params import load_params
+    from sim.scenario import load_scenario
+
+    cfg = tmp_path / "gw.yaml"
+    cfg.write_text("controller:\n  kind: nmpc\n")
+    res = run_lockstep(load_config(cfg), load_scenario("step"), load_params(), duration=0.3)
+    assert len(res.records) == 30 and all(r.loc_valid for r in res.records[5:])
