@@ -70,21 +70,31 @@ class LockstepBus(can.BusABC):
         self._name, self._nodes, self._own = channel, nodes, receive_own_messages
         self._hand_over = hand_over
         self._queue: collections.deque[can.Message] = collections.deque()
+        # (receiver, its is_rx) in bus order, and the one handed the frame itself: the
+        # same until a node joins or leaves (`_rewire`)
+        self._copies: list[tuple[LockstepBus, bool]] = []
+        self._last: tuple[LockstepBus, bool] | None = None
         nodes.append(self)
+        self._rewire()
         super().__init__(channel)
+
+    def _rewire(self) -> None:
+        """Recompute every node's receivers (a node joined or left)."""
+        for node in self._nodes:
+            receivers = [(n, n is not node) for n in node._nodes if n is not node or node._own]
+            node._last = receivers.pop() if node._hand_over and receivers else None
+            node._copies = receivers
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Queue a copy of `msg` for every receiver; with `hand_over` (a sender that never
         touches a frame once sent) the last receiver gets `msg` itself."""
-        receivers = [n for n in self._nodes if n is not self or self._own]
-        last = receivers[-1] if self._hand_over and receivers else None
-        for node in receivers:
-            is_rx = node is not self
-            if node is last:
-                msg.channel, msg.is_rx = self._name, is_rx
-                node._queue.append(msg)
-            else:
-                node._queue.append(_copy(msg, self._name, is_rx))
+        name = self._name
+        for node, is_rx in self._copies:
+            node._queue.append(_copy(msg, name, is_rx))
+        if self._last is not None:
+            node, is_rx = self._last
+            msg.channel, msg.is_rx = name, is_rx
+            node._queue.append(msg)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """The next frame, or None at once when there is none (simulated time does not
@@ -98,6 +108,9 @@ class LockstepBus(can.BusABC):
         """Leave the bus."""
         if self in self._nodes:
             self._nodes.remove(self)
+            self._copies, self._last = [], None
+            if self._nodes:
+                self._nodes[0]._rewire()
         super().shutdown()
 
 

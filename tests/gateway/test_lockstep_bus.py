@@ -84,3 +84,26 @@ def test_lockstep_bus_hands_over_to_the_last_receiver_only() -> None:
     assert got is sent and got.is_rx and plant.recv(0) is None
     for bus in (plant, gw):
         bus.shutdown()
+
+
+def test_lockstep_bus_follows_nodes_that_join_and_leave() -> None:
+    """The receivers are worked out once per join or leave: a node that left hears
+    nothing, one that joined later hears what is sent after."""
+    nodes: list[LockstepBus] = []
+    a, b = LockstepBus("j", nodes), LockstepBus("j", nodes)
+    msg = can.Message(arbitration_id=0x100, data=bytes(2), is_extended_id=False)
+    a.send(msg)
+    c = LockstepBus("j", nodes, hand_over=True)
+    c.send(msg)
+    assert [m.arbitration_id for m in (b.recv(0), b.recv(0))] == [0x100, 0x100]
+    assert a.recv(0) is not None and c.recv(0) is None  # c joined after a's frame
+    b.shutdown()
+    a.send(msg)
+    got = c.recv(0)
+    assert got is not None and got.is_rx and b.recv(0) is None
+    c.send(msg)
+    assert a.recv(0) is msg  # the only receiver left: handed the frame itself
+    a.shutdown()
+    c.send(msg)
+    assert c.recv(0) is None
+    c.shutdown()
