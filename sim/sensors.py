@@ -94,12 +94,12 @@ class WheelSpeedSensors:
         return list(self.speed)
 
 
-def suspension_travel_mm(travel_m: FloatArray, noise_mm: float,
+def suspension_travel_mm(travel_m: list[float], noise_mm: float,
                          rng: np.random.Generator) -> list[float]:
     """Wire sensor readings (mm, compression positive), FL, FR, RL, RR (in floats: four
     values, where numpy's per-call cost is most of the work)."""
     noise = rng.standard_normal(4).tolist()
-    return [t * 1000.0 + noise_mm * n for t, n in zip(travel_m.tolist(), noise, strict=True)]
+    return [t * 1000.0 + noise_mm * n for t, n in zip(travel_m, noise, strict=True)]
 
 
 def imu_accel(ax: float, az: float, pitch: float, params: ImuParams, gravity: float,

@@ -490,6 +490,7 @@ class Vehicle(StepDriver):
                              f"{params.drivetrain.layout!r} (see sim.suv)")
         super().__init__(params, road, state, build_step, 1, cache_dir)
         self._ode = _ode_of(params)
+        self._lx: list[float] = self.consts.lx.tolist()
         self.reset(state)
 
     def reset(self, state: FloatArray) -> None:
@@ -505,8 +506,10 @@ class Vehicle(StepDriver):
         self._cmd[:] = command
         self._advance("plant")
 
-    def suspension_travel(self) -> FloatArray:
-        """Travel of each corner from static, compression positive (m)."""
-        x, lx = self._x, self.consts.lx
-        out: FloatArray = x[ZU:ZU + 4] - (x[ZB] + lx * x[PITCH])
-        return out
+    def suspension_travel(self) -> list[float]:
+        """Travel of each corner from static, compression positive (m; FL, FR, RL, RR, in
+        floats: four values, where numpy's per-call cost is most of the work)."""
+        x = self._x
+        zb, pitch = float(x[ZB]), float(x[PITCH])
+        return [zu - (zb + lx * pitch)
+                for zu, lx in zip(x[ZU:ZU + 4].tolist(), self._lx, strict=True)]
