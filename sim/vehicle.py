@@ -347,8 +347,17 @@ def initial_state(p: PlantParams, station_m: float, speed_m_s: float,
     Rigid-vehicle acceleration first (eq 37 with the drivetrain inertia), then the forces
     each body needs to follow it, the heave/pitch/hub load transfer (a 6x6 linear solve),
     the slip that gives each tyre force (Magic Formula inverted) and the half-shaft twist
-    (eqs 19-22 inverted), so that a run starts without a start-up transient.
+    (eqs 19-22 inverted), so that a run starts without a start-up transient. A fresh
+    array; the solve (about 25 ms, interpreted bisections) is made once per process for
+    each start (the runs of a study or of the tests share their scenarios' starts).
     """
+    return _initial_state(p, float(station_m), float(speed_m_s), float(torque_nm)).copy()
+
+
+@functools.lru_cache(maxsize=256)
+def _initial_state(p: PlantParams, station_m: float, speed_m_s: float,
+                   torque_nm: float) -> FloatArray:
+    """`initial_state`, cached (read only: callers get copies)."""
     c = constants(p)
     r, dt = p.resistance, p.drivetrain
     grav, v = r.gravity_m_s2, speed_m_s
@@ -381,6 +390,7 @@ def initial_state(p: PlantParams, station_m: float, speed_m_s: float,
         twist = 0.0
     x[TWIST_L] = x[TWIST_R] = twist
     x[TM] = torque_nm
+    x.setflags(write=False)
     return x
 
 

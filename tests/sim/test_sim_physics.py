@@ -187,3 +187,12 @@ def test_named_scenarios_run_to_the_end_on_the_map(run: RunFn, name: str) -> Non
     assert tr.station[-1] < sc.route.station[-1] - 20.0
     assert sc.event_end_m <= tr.station[-1]  # the KPI window is driven through
     assert np.max(np.abs(tr.susp_travel)) < 0.1
+
+
+def test_initial_state_is_solved_once_and_handed_out_as_copies(params: PlantParams) -> None:
+    """The start's solve is cached per process; each caller gets its own array."""
+    a = veh.initial_state(params, 44.0, 8.5, -1.5)
+    a[:] = 0.0
+    b = veh.initial_state(params, 44.0, 8.5, -1.5)
+    assert b.flags.writeable and float(np.abs(b).max()) > 0.0 and b is not a
+    assert np.array_equal(b, veh.initial_state(params, np.float64(44.0), 8.5, -1.5))
