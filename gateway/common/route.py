@@ -24,7 +24,8 @@ import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import cast
+from types import SimpleNamespace
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -340,25 +341,10 @@ def fix_to_enu(lat_min: float, lon_min: float, base_lat_deg: float,
 
 def point_to_latlon_min(east: float, north: float, base_lat_deg: float,
                         base_lon_deg: float) -> tuple[float, float]:
-    """`enu_to_latlon_min` of one point, in floats (the plant's GPS epoch)."""
-    (x0, y0, z0), e, n, u = _frame(float(base_lat_deg), float(base_lon_deg))
-    px = x0 + east * e[0] + north * n[0]
-    py = y0 + east * e[1] + north * n[1]
-    pz = z0 + east * e[2] + north * n[2]
-    ia2, ib2 = 1.0 / WGS84_A**2, 1.0 / WGS84_B**2
-    qa = (u[0] ** 2 + u[1] ** 2) * ia2 + u[2] ** 2 * ib2
-    qb = 2.0 * ((px * u[0] + py * u[1]) * ia2 + pz * u[2] * ib2)
-    qc = (px * px + py * py) * ia2 + pz * pz * ib2 - 1.0
-    h = (-qb + math.sqrt(qb * qb - 4.0 * qa * qc)) / (2.0 * qa)
-    x, y, z = px + h * u[0], py + h * u[1], pz + h * u[2]
-    lon = math.atan2(y, x)
-    p = math.hypot(x, y)
-    lat = math.atan2(z, p * (1.0 - WGS84_E2))
-    for _ in range(_GEODETIC_ITERATIONS):
-        sl = math.sin(lat)
-        nn = WGS84_A / math.sqrt(1.0 - WGS84_E2 * sl * sl)
-        lat = math.atan2(z + WGS84_E2 * nn * sl, p)
-    return math.degrees(lat) * 60.0, math.degrees(lon) * 60.0
+    """`enu_to_latlon_min` of one point, in floats (the plant's GPS epoch: numpy's
+    per-call cost is most of the work for one point); the same numbers."""
+    lat, lon = _enu_to_latlon(east, north, base_lat_deg, base_lon_deg, _FLOATS)
+    return float(lat), float(lon)
 
 
 def latlon_min_to_enu(lat_min: ArrayLike, lon_min: ArrayLike, base_lat_deg: float,
@@ -377,6 +363,20 @@ def enu_to_latlon_min(east: ArrayLike, north: ArrayLike, base_lat_deg: float,
     """Latitude/longitude in minutes of the ellipsoid point projecting to (east, north)."""
     ea = np.asarray(east, dtype=np.float64)
     no = np.asarray(north, dtype=np.float64)
+    lat, lon = _enu_to_latlon(ea, no, base_lat_deg, base_lon_deg, _ARRAYS)
+    return cast(FloatArray, lat), cast(FloatArray, lon)
+
+
+# the functions `_enu_to_latlon` computes with: numpy's for arrays, math's for one point
+_ARRAYS = SimpleNamespace(sqrt=np.sqrt, atan2=np.arctan2, hypot=np.hypot, sin=np.sin,
+                          degrees=np.degrees)
+_FLOATS = SimpleNamespace(sqrt=math.sqrt, atan2=math.atan2, hypot=math.hypot, sin=math.sin,
+                          degrees=math.degrees)
+
+
+def _enu_to_latlon(ea: Any, no: Any, base_lat_deg: float, base_lon_deg: float,
+                   fn: SimpleNamespace) -> tuple[Any, Any]:
+    """`enu_to_latlon_min` with the functions of `fn` (`_ARRAYS` or `_FLOATS`)."""
     (x0, y0, z0), e, n, u = _frame(float(base_lat_deg), float(base_lon_deg))
     px = x0 + ea * e[0] + no * n[0]
     py = y0 + ea * e[1] + no * n[1]
@@ -386,13 +386,13 @@ def enu_to_latlon_min(east: ArrayLike, north: ArrayLike, base_lat_deg: float,
     qa = (u[0] ** 2 + u[1] ** 2) * ia2 + u[2] ** 2 * ib2
     qb = 2.0 * ((px * u[0] + py * u[1]) * ia2 + pz * u[2] * ib2)
     qc = (px * px + py * py) * ia2 + pz * pz * ib2 - 1.0
-    h = (-qb + np.sqrt(qb * qb - 4.0 * qa * qc)) / (2.0 * qa)
+    h = (-qb + fn.sqrt(qb * qb - 4.0 * qa * qc)) / (2.0 * qa)
     x, y, z = px + h * u[0], py + h * u[1], pz + h * u[2]
-    lon = np.arctan2(y, x)
-    p = np.hypot(x, y)
-    lat = np.arctan2(z, p * (1.0 - WGS84_E2))
+    lon = fn.atan2(y, x)
+    p = fn.hypot(x, y)
+    lat = fn.atan2(z, p * (1.0 - WGS84_E2))
     for _ in range(_GEODETIC_ITERATIONS):  # converges to ~1e-15 rad in 3 steps at h ~ 0
-        sl = np.sin(lat)
-        nn = WGS84_A / np.sqrt(1.0 - WGS84_E2 * sl * sl)
-        lat = np.arctan2(z + WGS84_E2 * nn * sl, p)
-    return np.degrees(lat) * 60.0, np.degrees(lon) * 60.0
+        sl = fn.sin(lat)
+        nn = WGS84_A / fn.sqrt(1.0 - WGS84_E2 * sl * sl)
+        lat = fn.atan2(z + WGS84_E2 * nn * sl, p)
+    return fn.degrees(lat) * 60.0, fn.degrees(lon) * 60.0
