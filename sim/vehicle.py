@@ -348,7 +348,7 @@ def initial_state(p: PlantParams, station_m: float, speed_m_s: float,
     each body needs to follow it, the heave/pitch/hub load transfer (a 6x6 linear solve),
     the slip that gives each tyre force (Magic Formula inverted) and the half-shaft twist
     (eqs 19-22 inverted), so that a run starts without a start-up transient. A fresh
-    array; the solve (about 25 ms, interpreted bisections) is made once per process for
+    array; the solve (tens of milliseconds, interpreted bisections) is made once per process for
     each start (the runs of a study or of the tests share their scenarios' starts).
     """
     return _initial_state(p, float(station_m), float(speed_m_s), float(torque_nm)).copy()
