@@ -17,11 +17,10 @@ correction; the cost J of the result is evaluated only when asked (`solution_cos
 With `settings.prepare` (the default) the real-time iteration is split as Diehl's is, into
 a preparation and a feedback phase: `prepare()`, called once the correction is on the bus,
 computes J'J and J at the shifted sequence and the parameters of the solve just done
-predicted one period on (the preview read one period further, the pending torques with
-the total just planned: `preparation_function`, one compiled call); the next solve's
-first step then only evaluates the
-residual r at the new measurements and solves the QP with g = J'r
-(`feedback_step_function`: a fifth of the full step's work).
+predicted one period on (the preview read one period further, one BLAS product; the
+pending torques with the total just planned: `preparation_function`, compiled); the next
+solve's first step then only evaluates the residual r at the new measurements and solves
+the QP with g = J'r (`feedback_step_function`: a fifth of the full step's work).
 A solve that finds no preparation makes it itself first, from the same stored sequence
 and parameters, so the corrections do not depend on whether or when `prepare` was
 called: only the time from the measurements to the correction does.
