@@ -41,7 +41,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, cast
 
 import casadi as ca
 import numpy as np
@@ -374,22 +374,25 @@ def steady_state(v: float, torque: float, params: ModelParams | None = None) -> 
     ``reference_accel(torque, v)`` (zero when the torque balances the resistances).
     """
     p = params or ModelParams()
-    return _steady(_steady_solver(p), v, torque, p)
+    return np.array(_steady(_steady_solver(p).tolist(), v, torque, p))
 
 
-def _steady(solver: FloatArray, v: float, torque: float, p: ModelParams,
-            twist: bool = True) -> FloatArray:
-    """`steady_state` from the flat-road balance `solver` (`_steady_solver`); without
-    `twist`, the compliant drivetrain's static twist is left at zero."""
-    q = solver @ np.array([1.0, v * v, torque])
-    x = np.zeros(N_STATES)
+def _steady(solver: list[list[float]], v: float, torque: float, p: ModelParams,
+            twist: bool = True) -> list[float]:
+    """`steady_state` as floats from the rows of the flat-road balance (`_steady_solver`);
+    without `twist`, the compliant drivetrain's static twist is left at zero. In floats:
+    a few dozen products, where numpy's per-call cost would be most of the work, and
+    rounded the same on every CPU (a BLAS product may fuse multiply-adds)."""
+    w = v * v
+    q = [r0 + r1 * w + r2 * torque for r0, r1, r2 in solver]
+    x = [0.0] * N_STATES
     x[IX_V] = v
     x[IX_ZB], x[IX_PITCH] = q[0], q[1]
     x[IX_DX] = q[2:6]
     x[IX_ZU] = q[6:10]
     x[IX_TM] = torque
     if p.compliant and twist:
-        x[IX_TW] = twist_for(float(q[10]), p)
+        x[IX_TW] = twist_for(q[10], p)
     return x
 
 
@@ -450,19 +453,28 @@ def with_suspension_travel(x: FloatArray, travel: FloatArray,
                            travel_rate: FloatArray | None = None,
                            params: ModelParams | None = None) -> FloatArray:
     """Copy of `x` whose hub heights (and rates) give the measured travel; body kept."""
-    out = np.array(x, dtype=np.float64)
-    _set_travel(out, _corner_table(params or ModelParams())["x"], travel, travel_rate)
-    return out
+    out = np.asarray(x, dtype=np.float64).tolist()
+    _set_travel(out, _corner_table(params or ModelParams())["x"].tolist(), travel, travel_rate)
+    return np.array(out)
 
 
-def _set_travel(x: FloatArray, pos: FloatArray, travel: ArrayLike,
+def _set_travel(x: list[float], pos: list[float], travel: ArrayLike,
                 travel_rate: ArrayLike | None) -> None:
-    """Put `x`'s hubs (and their rates) where the measured travel says, in place; `pos`:
-    the corners' positions ahead of the sprung centre of mass."""
-    x[IX_ZU] = x[IX_ZB] - pos * x[IX_PITCH] + np.asarray(travel, dtype=np.float64)
+    """Put the hubs of state `x` (floats; and their rates) where the measured travel
+    says, in place; `pos`: the corners' positions ahead of the sprung centre of mass."""
+    zb, pitch = x[IX_ZB], x[IX_PITCH]
+    x[IX_ZU] = [zb - c * pitch + t for c, t in zip(pos, _floats(travel), strict=True)]
     if travel_rate is not None:
-        x[IX_ZU_DOT] = (x[IX_ZB_DOT] - pos * x[IX_PITCH_DOT]
-                        + np.asarray(travel_rate, dtype=np.float64))
+        zb, pitch = x[IX_ZB_DOT], x[IX_PITCH_DOT]
+        x[IX_ZU_DOT] = [zb - c * pitch + r
+                        for c, r in zip(pos, _floats(travel_rate), strict=True)]
+
+
+def _floats(values: ArrayLike) -> list[float]:
+    """Four corners' values as floats (a tuple of floats, the estimator's, as it is)."""
+    if isinstance(values, tuple) and all(type(v) is float for v in values):
+        return list(values)
+    return cast(list[float], np.asarray(values, dtype=np.float64).tolist())
 
 
 class StateBuilder:
@@ -473,8 +485,8 @@ class StateBuilder:
 
     def __init__(self, params: ModelParams) -> None:
         self.p = params
-        self._solver = _steady_solver(params)
-        self._pos = _corner_table(params)["x"]
+        self._solver = _steady_solver(params).tolist()
+        self._pos = _corner_table(params)["x"].tolist()
 
     def state(self, v: float, torque: float, travel: ArrayLike, travel_rate: ArrayLike,
               twist: bool = True) -> FloatArray:
@@ -482,4 +494,4 @@ class StateBuilder:
         suspension travel and rates (the body's rates are zero at steady state)."""
         x = _steady(self._solver, v, torque, self.p, twist)
         _set_travel(x, self._pos, travel, travel_rate)
-        return x
+        return np.array(x)
