@@ -506,17 +506,20 @@ def test_sigterm_zero_last_frame_and_complete_trace(bench: VcanBench) -> None:
                f"{stopped.get('implausible', -1):.0f}); flood frames that passed every check: "
                f"{dict(Counter(d.name for d in passed))} of "
                f"{ {s.name: flood_ids[s.frame_id] for s in bench.codec.table} }")
-    # the unprotected inputs the control loop reads, each checked against its history: none
-    # of the flood's random frames gets through (also where the kernel dropped the plant's
-    # frames under the flood and the input went stale: the first frame after that is held
-    # until the next agrees with it)
+    # the unprotected inputs the control loop reads, each checked against its history: at
+    # most a rare random frame gets through, one that happens to lie within a period's
+    # largest change of the frame before on every signal (about 1e-5 of the random
+    # WheelSpeeds frames: four wheels, each within +-10 rad/s of 327; README, "Plausibility
+    # of the unprotected sensor frames"; 1 of 10,023 in one run, none in the others); also
+    # where the kernel dropped the plant's frames under the flood and the input went stale
+    # (the first frame after that is held until the next agrees with it)
     assert set(READ) <= set(CHECKED)
     read = [(d.name, d.values) for d in passed if d.name in READ]
     n_read = sum(flood_ids[s.frame_id] for s in bench.codec.table if s.name in READ)
     bench.note(f"SIGTERM: {len(read)} of the flood's {n_read} random frames on the read "
                f"inputs passed; {checker.stats.unconfirmed} frames held unconfirmed (daemon: "
                f"{stopped.get('unconfirmed', -1):.0f})")
-    assert read == [], (len(read), n_read, read[:5])
+    assert len(read) <= 2, (len(read), n_read, read[:5])
     # A frame is held when its input went stale, a comparison of its time with the last
     # one's against the timeout: the daemon times frames by its receive time less their
     # wait in the queue, the replay by the trace's stamps. Where the flood makes the kernel
