@@ -186,21 +186,16 @@ class RouteMap:
         s = np.asarray(station, dtype=np.float64)
         return (np.interp(s, self.station, self.z_left), np.interp(s, self.station, self.z_right))
 
-    @functools.cached_property
-    def _polyline(self) -> tuple[list[float], list[float], list[float]]:
-        """Stations, east and north as float lists (the columns never change)."""
-        return self.station.tolist(), self.east.tolist(), self.north.tolist()
-
     def point_at(self, station: float) -> tuple[float, float]:
         """`position` of one station, in floats (one GPS epoch: numpy's per-call cost is
         most of the work for one point); np.interp's formula, so the same numbers."""
-        st, east, north = self._polyline
+        st, east, north = self._lists()
         j = bisect.bisect_right(st, station) - 1
         return _interp1(station, st, east, j), _interp1(station, st, north, j)
 
     def heading_deg(self, station: float) -> float:
         """Direction of travel at `station`, degrees clockwise from north in [0, 360)."""
-        st, east, north = self._polyline
+        st, east, north = self._lists()
         i = min(max(bisect.bisect_left(st, station) - 1, 0), len(st) - 2)
         de, dn = east[i + 1] - east[i], north[i + 1] - north[i]
         return math.degrees(math.atan2(de, dn)) % 360.0
