@@ -207,7 +207,7 @@ def qp_options(name: str, n: int) -> dict[str, Any]:
 # C source costs seconds, so controllers of the same problem (tests, tuning, lockstep
 # runs in one process) share the compiled functions; each keeps its own buffers and state.
 _BUILT: dict[tuple[Any, ...], tuple[Ocp, ca.Function, ca.Function]] = {}
-_BUILT_JAC: dict[tuple[Any, ...], ca.Function] = {}
+_BUILT_PREP: dict[tuple[Any, ...], ca.Function] = {}
 
 
 def _structure_key(s: NmpcSettings, p: ModelParams) -> tuple[Any, ...]:
@@ -241,10 +241,10 @@ def _build_prep(s: NmpcSettings, p: ModelParams, layout: ParamLayout,
     """The preparation (`preparation_function`), compiled and shared like `_build`'s
     (always the compact form: an OCP given in SX has the same Jacobian to rounding)."""
     key = _structure_key(s, p)
-    if key not in _BUILT_JAC:
-        _BUILT_JAC[key] = compiled(preparation_function(jacobian_function(s, p), layout, shift),
+    if key not in _BUILT_PREP:
+        _BUILT_PREP[key] = compiled(preparation_function(jacobian_function(s, p), layout, shift),
                                    Path(s.cache_dir) if s.cache_dir else None, s.compile)
-    return _BUILT_JAC[key]
+    return _BUILT_PREP[key]
 
 
 class RtiController:
@@ -459,7 +459,8 @@ class RtiController:
 
     def _ahead_matrix(self) -> FloatArray:
         """The linear interpolation, held beyond the last node, of preview rows at their
-        node times onto those times plus one period (`preparation_function`'s A)."""
+        node times onto those times plus one period (`prepare` multiplies the rows by it;
+        `preparation_function` takes the product)."""
         t = self._times
         tu, first = np.unique(t, return_index=True)
         out = np.zeros((t.size, t.size))
