@@ -20,12 +20,15 @@ frame waited between its receive stamp and the gateway reading it (the kernel's 
 the wake of the reading thread, the frames read before it): `latency` is `input_wait`,
 then the rest of the reading and the wake, then `cycle`. `--hog N` runs N CPU-bound
 processes throughout and measures the daemon with its real-time settings on (`latency`)
-and off (`latency_no_rt`).
+and off (`latency_no_rt`). `host` (and `host_no_rt`) is the host's own wake-up latency
+in the same run (`gateway.tools.host_probe`: a millisecond sleeper pinned to each CPU):
+its `late_over_2ms` are stalls of a CPU that no setting of the daemon's can prevent.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import random
 import select
 import subprocess
@@ -41,6 +44,7 @@ import numpy as np
 
 from gateway import realtime
 from gateway.config import GatewayConfig, RealtimeConfig
+from gateway.tools.host_probe import HostProbe
 
 INPUTS = ("WheelSpeeds", "SuspensionTravel", "VCU_TorqueRequest", "INV_Feedback")
 ECHO_ID = 0x7F0  # the echo's answer: an id outside the DBC (the gateway counts it as foreign)
@@ -195,7 +199,8 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str
     granted: dict[str, Any] = {}
     cycles: list[tuple[float, float, float]] = []  # (wall-clock deadline, latency, input wait ms)
 
-    with _Plant(scenario, reads) as plant:
+    cpus = list(cfg.realtime.cpus) or sorted(os.sched_getaffinity(0))
+    with HostProbe(cpus) as host, _Plant(scenario, reads) as plant:
         echo_bus = plant.bus()
         echo = _Echo(echo_bus, codec.table.by_name["WheelSpeeds"].frame_id, cfg.realtime)
         echo_notifier = can.Notifier(echo_bus, [echo], timeout=0.05)
@@ -226,7 +231,7 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str
     return {"latency": _stats(latency), "echo": _stats(echo.ms[len(echo.ms) // 10:]),
             "input_wait": _stats([c[2] for c in fresh]),
             "stale_cycles": len(cycles) - len(latency), "plant": plant.kind,
-            "receive": cfg.loop.receive,
+            "receive": cfg.loop.receive, "host": host.summary(),
             "cycle": _stats(cycle_ms), "lateness": _stats(lateness), "realtime": granted,
             "cycles": stats.cycles, "overruns": stats.overruns, "skipped": stats.skipped,
             "solver_failures": core.counters.solver_failures,
@@ -310,6 +315,7 @@ def bench_latency(cfg: GatewayConfig, duration: float = 10.0, scenario: str = "z
                         "cycle_no_rt": off["cycle"], "input_wait_no_rt": off["input_wait"],
                         "lateness_no_rt": off["lateness"], "realtime_no_rt": off["realtime"],
                         "stale_cycles_no_rt": off["stale_cycles"],
+                        "host_no_rt": off["host"],
                         "hog": hog})
     finally:
         codec_log.removeFilter(quiet)

@@ -44,6 +44,29 @@ def test_latency_beside_the_echo() -> None:
     assert out["realtime"]["policy"] == "other" and out["realtime"]["listener_policy"] == "other"
     assert out["plant"] == "process"  # the plant in a process of its own, gone after the run
     assert not [c for c in _children() if "plant_main" in c]
+    _check_host(out["host"])
+    assert not [c for c in _children() if "probe_main" in c]
+
+
+def _check_host(host: dict[str, Any]) -> None:
+    """The host's wake-up latency beside a run: a probe on each allowed CPU, about 1 kHz."""
+    cpus = sorted(os.sched_getaffinity(0))
+    assert [c["cpu"] for c in host["per_cpu"]] == cpus
+    assert all(c["wakes"] > 500 for c in host["per_cpu"])  # runs of more than a second
+    assert host["wakes"] == sum(c["wakes"] for c in host["per_cpu"])
+    assert 0 <= host["late_over_2ms"] <= host["wakes"]
+    assert 0.0 <= host["p99_ms"] <= host["max_ms"]
+    assert host["policy"] in ("fifo", "other")
+
+
+def test_a_host_probe_that_cannot_start_leaves_the_run_unmeasured(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from gateway.tools import host_probe
+
+    monkeypatch.setattr(host_probe, "_PROBE", "print('not ready')")
+    with host_probe.HostProbe([0]) as probe:
+        pass
+    assert probe.summary()["policy"] == "none" and probe.summary()["wakes"] == 0
 
 
 def _children() -> list[str]:
@@ -77,6 +100,8 @@ def test_hog_measures_with_and_without_the_real_time_settings() -> None:
     for key in ("latency", "latency_no_rt", "echo", "echo_no_rt", "input_wait", "input_wait_no_rt"):
         _check_stats(out[key])
     assert out["hog"] == 1 and math.isfinite(out["ratio_p99"])
+    _check_host(out["host"])
+    _check_host(out["host_no_rt"])
     assert 0 <= out["stale_cycles_no_rt"] < out["cycles"] / 10
     assert out["realtime_no_rt"]["policy"] == "other"
     rt = out["realtime"]
