@@ -510,16 +510,18 @@ def test_sigterm_zero_last_frame_and_complete_trace(bench: VcanBench) -> None:
     # most a rare random frame gets through, one that happens to lie within a period's
     # largest change of the frame before on every signal (about 1e-5 of the random
     # WheelSpeeds frames: four wheels, each within +-10 rad/s of 327; README, "Plausibility
-    # of the unprotected sensor frames"; 1 of 10,023 in one run, none in the others); also
-    # where the kernel dropped the plant's frames under the flood and the input went stale
-    # (the first frame after that is held until the next agrees with it)
+    # of the unprotected sensor frames"), also where the kernel dropped the plant's frames
+    # under the flood and the input went stale (the first frame after that is held until
+    # the next agrees with it). Observed: one frame in two of four fresh-clone runs, none
+    # in the others, about 0.5 a run; the bound of 4 is what such a rate (Poisson) exceeds
+    # by chance about once in 6,000 runs, where a bound of 2 would fail one run in 70.
     assert set(READ) <= set(CHECKED)
     read = [(d.name, d.values) for d in passed if d.name in READ]
     n_read = sum(flood_ids[s.frame_id] for s in bench.codec.table if s.name in READ)
     bench.note(f"SIGTERM: {len(read)} of the flood's {n_read} random frames on the read "
                f"inputs passed; {checker.stats.unconfirmed} frames held unconfirmed (daemon: "
                f"{stopped.get('unconfirmed', -1):.0f})")
-    assert len(read) <= 2, (len(read), n_read, read[:5])
+    assert len(read) <= 4, (len(read), n_read, read[:5])
     # A frame is held when its input went stale, a comparison of its time with the last
     # one's against the timeout: the daemon times frames by its receive time less their
     # wait in the queue, the replay by the trace's stamps. Where the flood makes the kernel
