@@ -337,7 +337,10 @@ def fix_to_enu(lat_min: float, lon_min: float, base_lat_deg: float,
 def point_to_latlon_min(east: float, north: float, base_lat_deg: float,
                         base_lon_deg: float) -> tuple[float, float]:
     """`enu_to_latlon_min` of one point, in floats (the plant's GPS epoch: numpy's
-    per-call cost is most of the work for one point); the same numbers."""
+    per-call cost is most of the work for one point): the same formula, and so the same
+    numbers as far as math's functions and numpy's agree (to the last bit with libm's
+    loops; within one unit in the last place where numpy runs its own SIMD arctan2, as
+    on CPUs with AVX-512: far below the GPS frames' resolution)."""
     lat, lon = _enu_to_latlon(east, north, base_lat_deg, base_lon_deg, _FLOATS)
     return float(lat), float(lon)
 

@@ -181,9 +181,11 @@ def test_fix_to_enu_equals_the_array_form() -> None:
         assert abs(e - ea[i]) < 1e-9 and abs(n - na[i]) < 1e-9
 
 
-def test_point_forms_equal_the_array_forms_exactly() -> None:
-    """The plant's GPS epoch in floats gives the very numbers of the numpy forms (the
-    frames, and so the traces, do not change with the form)."""
+def test_point_forms_equal_the_array_forms() -> None:
+    """The plant's GPS epoch in floats gives the numbers of the numpy forms: the point and
+    heading on the route exactly (np.interp's formula), the geodesy to within one unit in
+    the last place (numpy's SIMD arctan2, on CPUs with AVX-512, differs from libm's by
+    that much), far below the GPS frames' resolution."""
     rng = np.random.default_rng(4)
     s = np.cumsum(rng.uniform(0.1, 2.0, 200))
     r = RouteMap(s, np.cumsum(rng.normal(0, 1, 200)), np.cumsum(rng.normal(1, 1, 200)),
@@ -197,4 +199,5 @@ def test_point_forms_equal_the_array_forms_exactly() -> None:
         assert r.heading_deg(x) == math.degrees(math.atan2(de, dn)) % 360.0
     for e, n in rng.uniform(-3000.0, 3000.0, (300, 2)).tolist():
         lat, lon = rt.enu_to_latlon_min(e, n, *BASE)
-        assert rt.point_to_latlon_min(e, n, *BASE) == (float(lat), float(lon))
+        for one, array in zip(rt.point_to_latlon_min(e, n, *BASE), (lat, lon), strict=True):
+            assert abs(one - float(array)) <= math.ulp(float(array)), (e, n)
