@@ -20,9 +20,11 @@ frame waited between its receive stamp and the gateway reading it (the kernel's 
 the wake of the reading thread, the frames read before it): `latency` is `input_wait`,
 then the rest of the reading and the wake, then `cycle`. `--hog N` runs N CPU-bound
 processes throughout and measures the daemon with its real-time settings on (`latency`)
-and off (`latency_no_rt`). `host` (and `host_no_rt`) is the host's own wake-up latency
-in the same run (`gateway.tools.host_probe`: a millisecond sleeper pinned to each CPU):
-its `late_over_2ms` are stalls of a CPU that no setting of the daemon's can prevent.
+and off (`latency_no_rt`); beside each of those runs, `host` (and `host_no_rt`) is the
+host's own wake-up latency (`gateway.tools.host_probe`: a millisecond sleeper pinned to
+each CPU): its `late_over_2ms` are stalls of a CPU that no setting of the daemon's can
+prevent. Not in a run without `--hog`: there the probes' wakes cost the gateway's p99
+about 0.4 ms (measured alternated), and the hogs' load is what makes a host stall.
 """
 
 from __future__ import annotations
@@ -177,8 +179,10 @@ class _Plant:
         self._runner.stdout.close()
 
 
-def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str, Any]:
-    """One daemon run against the real-time plant, the echo beside it."""
+def _latency_run(cfg: GatewayConfig, duration: float, scenario: str,
+                 probe: bool = False) -> dict[str, Any]:
+    """One daemon run against the real-time plant, the echo beside it; with `probe`, the
+    host's own wake-up latency beside them (`host`)."""
     from gateway.assemble import build_core
     from gateway.common.clock import RateStats, ScaledClock
     from gateway.common.codec import Codec
@@ -200,7 +204,7 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str
     cycles: list[tuple[float, float, float]] = []  # (wall-clock deadline, latency, input wait ms)
 
     cpus = list(cfg.realtime.cpus) or sorted(os.sched_getaffinity(0))
-    with HostProbe(cpus) as host, _Plant(scenario, reads) as plant:
+    with HostProbe(cpus if probe else []) as host, _Plant(scenario, reads) as plant:
         echo_bus = plant.bus()
         echo = _Echo(echo_bus, codec.table.by_name["WheelSpeeds"].frame_id, cfg.realtime)
         echo_notifier = can.Notifier(echo_bus, [echo], timeout=0.05)
@@ -231,7 +235,7 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str) -> dict[str
     return {"latency": _stats(latency), "echo": _stats(echo.ms[len(echo.ms) // 10:]),
             "input_wait": _stats([c[2] for c in fresh]),
             "stale_cycles": len(cycles) - len(latency), "plant": plant.kind,
-            "receive": cfg.loop.receive, "host": host.summary(),
+            "receive": cfg.loop.receive, **({"host": host.summary()} if probe else {}),
             "cycle": _stats(cycle_ms), "lateness": _stats(lateness), "realtime": granted,
             "cycles": stats.cycles, "overruns": stats.overruns, "skipped": stats.skipped,
             "solver_failures": core.counters.solver_failures,
@@ -309,8 +313,9 @@ def bench_latency(cfg: GatewayConfig, duration: float = 10.0, scenario: str = "z
         else:
             on = cfg.realtime if cfg.realtime.policy != "other" else RT_ON
             with _Hogs(hog):
-                out = _latency_run(replace(cfg, realtime=on), duration, scenario)
-                off = _latency_run(replace(cfg, realtime=RealtimeConfig()), duration, scenario)
+                out = _latency_run(replace(cfg, realtime=on), duration, scenario, probe=True)
+                off = _latency_run(replace(cfg, realtime=RealtimeConfig()), duration, scenario,
+                                   probe=True)
             out.update({"latency_no_rt": off["latency"], "echo_no_rt": off["echo"],
                         "cycle_no_rt": off["cycle"], "input_wait_no_rt": off["input_wait"],
                         "lateness_no_rt": off["lateness"], "realtime_no_rt": off["realtime"],

@@ -44,8 +44,7 @@ def test_latency_beside_the_echo() -> None:
     assert out["realtime"]["policy"] == "other" and out["realtime"]["listener_policy"] == "other"
     assert out["plant"] == "process"  # the plant in a process of its own, gone after the run
     assert not [c for c in _children() if "plant_main" in c]
-    _check_host(out["host"])
-    assert not [c for c in _children() if "probe_main" in c]
+    assert "host" not in out  # the host probe disturbs a calm run: with --hog only
 
 
 def _check_host(host: dict[str, Any]) -> None:
@@ -102,6 +101,7 @@ def test_hog_measures_with_and_without_the_real_time_settings() -> None:
     assert out["hog"] == 1 and math.isfinite(out["ratio_p99"])
     _check_host(out["host"])
     _check_host(out["host_no_rt"])
+    assert not [c for c in _children() if "probe_main" in c]  # gone after the run
     assert 0 <= out["stale_cycles_no_rt"] < out["cycles"] / 10
     assert out["realtime_no_rt"]["policy"] == "other"
     rt = out["realtime"]
