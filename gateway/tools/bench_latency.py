@@ -204,7 +204,7 @@ def _latency_run(cfg: GatewayConfig, duration: float, scenario: str,
     cycles: list[tuple[float, float, float]] = []  # (wall-clock deadline, latency, input wait ms)
 
     cpus = list(cfg.realtime.cpus) or sorted(os.sched_getaffinity(0))
-    with HostProbe(cpus if probe else []) as host, _Plant(scenario, reads) as plant:
+    with _Plant(scenario, reads) as plant, HostProbe(cpus if probe else []) as host:
         echo_bus = plant.bus()
         echo = _Echo(echo_bus, codec.table.by_name["WheelSpeeds"].frame_id, cfg.realtime)
         echo_notifier = can.Notifier(echo_bus, [echo], timeout=0.05)
