@@ -1,7 +1,7 @@
-"""The host's own wake-up latency, measured beside a `quadgw bench latency` run.
+"""The host's own wake-up latency, measured beside a `quadgw bench latency --hog` run.
 
 A real-time loop can only be as punctual as the kernel and the machine under it let any
-thread be. Beside each latency run, one small process per allowed CPU, pinned to it at
+thread be. Beside each run of `--hog`, one small process per allowed CPU, pinned to it at
 SCHED_FIFO `PRIORITY` (below everything of the daemon's, above the `--hog` processes),
 sleeps to an absolute deadline every millisecond and keeps how late it woke, as
 `cyclictest` from rt-tests does. A wake more than `LATE_MS` late is a stall of that CPU
