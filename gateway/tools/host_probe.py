@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from gateway import realtime
+
 PERIOD_S = 0.001  # one wake a millisecond, as `cyclictest -i 1000`
 LATE_MS = 2.0  # a wake later than this is counted as a stall (the latency target)
 PRIORITY = 1  # SCHED_FIFO 1: above the hogs (normal priority), below the daemon's threads
@@ -39,11 +41,7 @@ def probe_main(cpu: int) -> None:
     stop = [False]
     signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__(0, True))
     os.sched_setaffinity(0, {cpu})
-    policy = "fifo"
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(PRIORITY))
-    except OSError:
-        policy = "other"
+    policy = "fifo" if realtime.set_thread("fifo", PRIORITY) else "other"
     print("ready", flush=True)
     late: list[float] = []
     target = time.monotonic()
