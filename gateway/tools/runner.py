@@ -46,6 +46,9 @@ Progress = Callable[[int, int, float], None]
 """progress(done, total, elapsed_s) after each finished unit."""
 
 WEIGHT_NAMES = ("q_acc", "q_terminal", "r_du", "r_u", "q_speed")  # nmpc.ocp.weight_vector order
+# What a tuning grid may vary: the weights (run-time parameters of the compiled NMPC), then
+# settings that change its structure (a new build per value, compiled once and cached).
+TUNABLE_NAMES = (*WEIGHT_NAMES, "lash_rate_weight", "lash_band_nm", "delay_s", "corr_max")
 TORQUE_STEADY_NM = 0.5  # a larger change of the driver's request in the KPI window is flagged
 _LOCAL = threading.local()
 
@@ -67,10 +70,13 @@ def passive(cfg: GatewayConfig) -> GatewayConfig:
 
 
 def with_weights(cfg: GatewayConfig, weights: dict[str, float]) -> GatewayConfig:
-    """`cfg` with NMPC cost weights replaced; ConfigError when they are not valid."""
-    unknown = sorted(set(weights) - set(WEIGHT_NAMES))
+    """`cfg` with NMPC settings of `TUNABLE_NAMES` replaced; ConfigError when not valid."""
+    unknown = sorted(set(weights) - set(TUNABLE_NAMES))
     if unknown:
-        raise ConfigError("--grid", unknown[0], "one of the weights " + ", ".join(WEIGHT_NAMES))
+        raise ConfigError("--grid", unknown[0], "one of " + ", ".join(TUNABLE_NAMES))
+    if weights.get("corr_max", 0.0) > cfg.safety.corr_max_nm:
+        raise ConfigError("--grid", "corr_max", f"at most safety.corr_max_nm "
+                          f"({cfg.safety.corr_max_nm:g} N m)", weights["corr_max"])
     try:
         nmpc = _set_weights(cfg.controller.nmpc, weights)
     except ValueError as exc:
@@ -79,15 +85,14 @@ def with_weights(cfg: GatewayConfig, weights: dict[str, float]) -> GatewayConfig
 
 
 def _set_weights(nmpc: NmpcSettings, w: Mapping[str, float]) -> NmpcSettings:
-    return replace(nmpc, q_acc=w.get("q_acc", nmpc.q_acc),
-                   q_terminal=w.get("q_terminal", nmpc.q_terminal),
-                   r_du=w.get("r_du", nmpc.r_du), r_u=w.get("r_u", nmpc.r_u),
-                   q_speed=w.get("q_speed", nmpc.q_speed))
+    return replace(nmpc, **{k: float(w[k]) for k in TUNABLE_NAMES if k in w})
 
 
 def weights_of(cfg: GatewayConfig) -> dict[str, float]:
-    """The four cost weights of eq 34 in `cfg`."""
-    return {k: float(getattr(cfg.controller.nmpc, k)) for k in WEIGHT_NAMES}
+    """The tunable settings of `cfg`'s NMPC (`TUNABLE_NAMES`; a delay_s of None, the
+    model's own delay, is left out)."""
+    nmpc = cfg.controller.nmpc
+    return {k: float(getattr(nmpc, k)) for k in TUNABLE_NAMES if getattr(nmpc, k) is not None}
 
 
 # Controllers, scenarios and codecs cached per worker thread ------------------------------
@@ -138,7 +143,7 @@ def retune(ctrl: NmpcController, weights: dict[str, float]) -> None:
     from nmpc.ocp import weight_vector
 
     solver: Any = ctrl.solver
-    settings = _set_weights(ctrl.settings, weights)
+    settings = _set_weights(ctrl.settings, {k: weights[k] for k in WEIGHT_NAMES if k in weights})
     ctrl.settings = solver.settings = settings
     solver._weights[:] = weight_vector(settings)
     solver._warm_up()

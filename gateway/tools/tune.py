@@ -11,6 +11,8 @@ closed-loop run each) go to a local process pool or a Dask cluster (`gateway.too
 every run uses the same sensor seed, so the table is the same whichever way it ran.
 Writes `tune.csv` (one row per grid point) and `best.yaml` (a `controller: nmpc:`
 snippet with the weights of the smallest J, loadable by `gateway.config.load_config`).
+With `--matrix`, the units are the cells of a robustness matrix and the ranking is the
+robust eq 49 of `gateway.tools.tune_matrix`.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from gateway.common.schema import ConfigError
 from gateway.config import GatewayConfig
 from gateway.tools import kpi
 from gateway.tools import runner as study
-from gateway.tools.runner import WEIGHT_NAMES, RunOutcome
+from gateway.tools.runner import TUNABLE_NAMES, RunOutcome
 
 
 @dataclass(frozen=True)
@@ -105,8 +107,8 @@ def parse_grid(text: str) -> dict[str, tuple[float, ...]]:
         name, eq, values = (s.strip() for s in part.partition("="))
         if not eq or not name:
             raise ConfigError("--grid", "", "NAME=V1,V2,...;NAME=LO:HI:N;...", part)
-        if name not in WEIGHT_NAMES:
-            raise ConfigError("--grid", name, "one of the weights " + ", ".join(WEIGHT_NAMES))
+        if name not in TUNABLE_NAMES:
+            raise ConfigError("--grid", name, "one of " + ", ".join(TUNABLE_NAMES))
         if name in grid:
             raise ConfigError("--grid", name, "each weight once")
         vals = study.parse_floats(values, f"--grid {name}")
@@ -175,7 +177,7 @@ def tune(setup: TuneSetup, grid: Mapping[str, Sequence[float]], scenarios: Seque
 # Output ----------------------------------------------------------------------------------
 def csv_header(scenarios: Sequence[str]) -> list[str]:
     """Columns of tune.csv."""
-    cols = ["index", *WEIGHT_NAMES, "J", "J_reduction_pct", "nmpc_failures"]
+    cols = ["index", *TUNABLE_NAMES, "J", "J_reduction_pct", "nmpc_failures"]
     for s in scenarios:
         cols += [f"{s}.{k}" for k in kpi.KPI_KEYS]
         cols += [f"{s}.red_pct.{k}" for k in kpi.KPI_KEYS]
@@ -186,8 +188,8 @@ def csv_rows(res: TuneResult) -> list[list[str]]:
     """One row per grid point, numbers in full precision (`repr`)."""
     out = []
     for p in res.points:
-        row = [str(p.index), *(repr(p.weights[w]) for w in WEIGHT_NAMES), repr(p.cost),
-               repr(_pct(res.passive_cost, p.cost)), str(p.failures)]
+        row = [str(p.index), *(repr(p.weights.get(w, math.nan)) for w in TUNABLE_NAMES),
+               repr(p.cost), repr(_pct(res.passive_cost, p.cost)), str(p.failures)]
         for s in res.scenarios:
             red = kpi.reduction_pct(res.passive[s], p.kpis[s])
             row += [repr(p.kpis[s][k]) for k in kpi.KPI_KEYS]
@@ -216,7 +218,7 @@ def best_snippet(res: TuneResult) -> str:
             f"# J = {b.cost:.6g} (passive {res.passive_cost:.6g}, "
             f"{_pct(res.passive_cost, b.cost):.1f} % lower); grid index {b.index}",
             "# Merge into the gateway configuration (controller.nmpc); valid on its own too."]
-    body = yaml.safe_dump({"controller": {"nmpc": {k: float(b.weights[k]) for k in WEIGHT_NAMES}}},
+    body = yaml.safe_dump({"controller": {"nmpc": {k: float(v) for k, v in b.weights.items()}}},
                           sort_keys=False)
     return "\n".join(head) + "\n" + body
 
@@ -237,7 +239,7 @@ def summary(res: TuneResult) -> str:
     lines = [f"tune: {len(res.points)} grid points x {len(res.scenarios)} scenario(s) "
              f"+ passive = {n_runs} runs in {res.wall_s:.1f} s "
              f"({res.wall_s / max(len(res.points), 1):.2f} s per point)",
-             f"best (index {b.index}): " + ", ".join(f"{k}={b.weights[k]:g}" for k in WEIGHT_NAMES),
+             f"best (index {b.index}): " + ", ".join(f"{k}={v:g}" for k, v in b.weights.items()),
              f"J (eq 49, w1={res.w1:g}, w2={res.w2:g}) = {b.cost:.5g}; passive "
              f"{res.passive_cost:.5g} ({_pct(res.passive_cost, b.cost):.1f} % lower)"]
     for s in res.scenarios:
@@ -255,13 +257,25 @@ def add_subparser(sub: Any) -> None:
         "tune",
         description="Evaluate every point of a grid of NMPC cost weights in closed loop on "
                     "the chosen scenarios (lockstep, virtual bus) and rank the points by "
-                    "eq 49, J = w1 RMS(acc. error) + w2 VDV summed over the scenarios. "
-                    "Writes OUT/tune.csv and OUT/best.yaml, prints the best point.")
+                    "eq 49, J = w1 RMS(acc. error) + w2 VDV summed over the scenarios; or, "
+                    "with --matrix, on the training cells of a robustness matrix, ranked by "
+                    "the robust eq 49 (harmed cells first, then the mean of each cell's "
+                    "reduction), the best point then reported on the held-out cells. "
+                    "Writes OUT/tune.csv and OUT/best.yaml, prints the best point.",
+        epilog="Example: quadgw tune --matrix --grid 'r_du=1e-4:1e-3:3;lash_rate_weight="
+               "1e-4,3e-4' --jobs 2 --out out/tune-robust")
     p.add_argument("--scenario", action="append", metavar="NAME",
                    help="scenario name or YAML file; repeat for several (default zebra-bump)")
     p.add_argument("--grid", required=True, metavar="SPEC",
                    help="weights to vary: 'q_acc=1,10;r_du=1e-4:1e-2:3;r_u=1e-6' "
-                        "(LO:HI:N = N log-spaced values); names: " + ", ".join(WEIGHT_NAMES))
+                        "(LO:HI:N = N log-spaced values); names: " + ", ".join(TUNABLE_NAMES))
+    p.add_argument("--matrix", nargs="?", const="", metavar="FILE",
+                   help="tune on the cells of a robustness matrix instead of --scenario "
+                        "(no FILE: the packaged one; see quadgw study robustness), ranked "
+                        "by the robust eq 49: harmed cells first, then the mean reduction; "
+                        "the best point is then run on the cells outside --set")
+    p.add_argument("--set", choices=("training", "all"), default="training",
+                   help="with --matrix: the cells the choice is made on (default: training)")
     p.add_argument("--w1", type=float, default=1.0, help="eq 49 weight of RMS (default 1)")
     p.add_argument("--w2", type=float, default=1.0, help="eq 49 weight of VDV (default 1)")
     p.add_argument("--seed", type=int, default=0, help="sensor seed of every run (default 0)")
@@ -281,6 +295,10 @@ def _run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if cfg.controller.kind != "nmpc":
         raise ConfigError(args.config or "config", "controller.kind", "'nmpc' to tune", "passive")
+    if args.matrix is not None:
+        if args.scenario:
+            raise ConfigError("--scenario", "", "not with --matrix (the matrix names the cells)")
+        return _run_matrix(args, cfg, grid)
     setup = TuneSetup(cfg, load_params(args.plant_params), args.seed)
     scenarios = args.scenario or ["zebra-bump"]
     total = math.prod(len(v) for v in grid.values())
@@ -303,3 +321,38 @@ def _run(args: argparse.Namespace) -> int:
 
 def _err(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
+
+
+def _run_matrix(args: argparse.Namespace, cfg: GatewayConfig,
+                grid: Mapping[str, Sequence[float]]) -> int:
+    """`quadgw tune --matrix`: the robust eq 49 on the matrix's cells (`tune_matrix`)."""
+    from dataclasses import replace
+
+    from gateway.tools import tune_matrix as tm
+    from gateway.tools.robustness import RobustSetup, default_matrix, load_matrix
+    from sim.params import load_params
+
+    full = load_matrix(args.matrix) if args.matrix else default_matrix()
+    matrix = full if args.set == "all" else replace(
+        full, cells=tuple(c for c in full.cells if c.set == args.set))
+    if not matrix.cells:
+        raise ConfigError(args.matrix or "matrix", "cells", f"at least one {args.set} cell")
+    setup = RobustSetup(cfg, load_params(args.plant_params), matrix, args.seed)
+    pts = grid_points(grid)
+    where = (f"Dask at {args.scheduler}" if args.scheduler
+             else f"{args.jobs or os.cpu_count() or 1} local process(es)")
+    _err(f"tune: {len(pts)} grid points x {len(matrix.cells)} {args.set} cells on {where}")
+    study.prepare(cfg)
+    res = tm.tune_matrix(setup, pts, args.w1, args.w2, jobs=args.jobs, scheduler=args.scheduler,
+                         progress=lambda d, n, e: _err(study.progress_line("tune", d, n, e)))
+    res = tm.run_held_out(setup, res, full, jobs=args.jobs, scheduler=args.scheduler,
+                          progress=lambda d, n, e: _err(study.progress_line("held out", d, n, e)))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tm.write_csv(res, out / "tune.csv")
+    (out / "best.yaml").write_text(tm.best_snippet(res), encoding="utf-8")
+    for w in res.warnings:
+        _err(f"tune: warning: {w}")
+    print(tm.report(res))
+    print(f"table: {out / 'tune.csv'}\nbest settings: {out / 'best.yaml'}")
+    return 0
