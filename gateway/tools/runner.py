@@ -85,7 +85,8 @@ def with_weights(cfg: GatewayConfig, weights: dict[str, float]) -> GatewayConfig
 
 
 def _set_weights(nmpc: NmpcSettings, w: Mapping[str, float]) -> NmpcSettings:
-    return replace(nmpc, **{k: float(w[k]) for k in TUNABLE_NAMES if k in w})
+    values: dict[str, Any] = {k: float(w[k]) for k in TUNABLE_NAMES if k in w}
+    return replace(nmpc, **values)
 
 
 def weights_of(cfg: GatewayConfig) -> dict[str, float]:
