@@ -14,6 +14,7 @@ from gateway.controller import NmpcController, ZeroController
 from gateway.core import AdaptiveController, Controller, GatewayCore
 from gateway.estimator import Estimator
 from gateway.localisation import Localiser
+from gateway.mass import MassEstimator
 from gateway.powertrain import PowertrainTracker
 from gateway.preview import PreviewSampler
 from gateway.store import LatestValueStore
@@ -57,8 +58,10 @@ def build_core(cfg: GatewayConfig, codec: Codec, store: LatestValueStore,
     localiser = Localiser(route, cfg.route, lookahead_m=lookahead, lookbehind_m=b,
                           gps_timeout_s=gps_timeout)
     estimator = Estimator(cfg.estimator, model.radius_front, period)
+    mass = (MassEstimator(cfg.mass_estimation, model, period)
+            if cfg.mass_estimation.enabled else None)
     return GatewayCore(cfg, codec, store, ctrl, estimator, localiser, sampler,
-                       model.radius_front, tracker)
+                       model.radius_front, tracker, mass)
 
 
 def make_tracker(cfg: GatewayConfig, period: float, ctrl: Controller

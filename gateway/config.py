@@ -13,6 +13,7 @@ from pathlib import Path
 from gateway.common.envelope import EnvelopeParams
 from gateway.common.schema import ConfigError, load_dataclass, read_yaml, rng
 from gateway.ident import IdentSettings
+from gateway.mass import MassSettings
 from nmpc.model import ModelParams
 from nmpc.ocp import NmpcSettings
 
@@ -146,6 +147,7 @@ class GatewayConfig:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     identification: IdentSettings = field(default_factory=IdentSettings)
+    mass_estimation: MassSettings = field(default_factory=MassSettings)
     plausibility: PlausibilityConfig = field(default_factory=PlausibilityConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
@@ -167,6 +169,10 @@ def load_config(path: str | Path | None = None) -> GatewayConfig:
                           f"a value below safety.speed_max_kmh ({cfg.safety.speed_max_kmh})",
                           cfg.safety.speed_min_kmh)
     _check_identification(cfg, str(src))
+    if cfg.mass_estimation.min_kg >= cfg.mass_estimation.max_kg:
+        raise ConfigError(str(src), "mass_estimation.min_kg",
+                          f"a value below mass_estimation.max_kg ({cfg.mass_estimation.max_kg})",
+                          cfg.mass_estimation.min_kg)
     return cfg
 
 

@@ -13,6 +13,7 @@ with time constant `speed_ref_tau_s`, so the solver knows how much speed a bump 
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import replace
 
 import numpy as np
 
@@ -82,6 +83,7 @@ class NmpcController:
         self._pending: deque[float] = deque(maxlen=self.solver.n_pending)
         self.twist = TwistObserver(params, settings.loop_dt, twist_gain_rate, twist_gain)
         self._states = StateBuilder(params)
+        self._model = params  # at the mass predicted with now (`set_mass`)
 
     def state_from(self, est: Estimate, torque_request: float) -> np.ndarray:
         """Full model state from the estimate (quasi-static where unmeasured; the static
@@ -115,7 +117,7 @@ class NmpcController:
         if self.v_ref is None:
             self.v_ref = speed
         else:
-            a_ref = reference_accel(torque_request, self.v_ref, self.params)
+            a_ref = reference_accel(torque_request, self.v_ref, self._model)
             self.v_ref += a_ref * dt + (speed - self.v_ref) * min(dt / self.tau, 1.0)
         return self.v_ref - speed
 
@@ -148,6 +150,18 @@ class NmpcController:
         """Compensate another delay and lag from the next step (`node_times` follow)."""
         self.solver.set_powertrain(delay_s, lag_s)
         self.node_times = np.asarray(self.solver.preview_times(), dtype=float)
+
+    @property
+    def mass_kg(self) -> float:
+        """The total mass the prediction model carries now."""
+        return self.solver.mass
+
+    def set_mass(self, mass_kg: float) -> None:
+        """Predict with another total mass from the next step: the solver's parameter, and
+        the quasi-static states and the reference built for that mass."""
+        self.solver.set_mass(mass_kg)
+        self._model = replace(self.params, mass_total=float(mass_kg))
+        self._states = StateBuilder(self._model)
 
 
 class ZeroController:

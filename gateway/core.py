@@ -21,6 +21,7 @@ from gateway.common.log import RateLimitedLog
 from gateway.config import GatewayConfig
 from gateway.estimator import Estimate, Estimator, Measurements
 from gateway.localisation import GpsFix, Localisation, Localiser
+from gateway.mass import MassEstimator
 from gateway.powertrain import PowertrainTracker
 from gateway.preview import PreviewSampler
 from gateway.safety import (
@@ -91,6 +92,13 @@ class AdaptiveController(Protocol):
     def set_powertrain(self, delay_s: float, lag_s: float) -> None: ...
 
 
+@runtime_checkable
+class MassAdaptiveController(Protocol):
+    """A controller whose prediction model's total mass can change at run time."""
+
+    def set_mass(self, mass_kg: float) -> None: ...
+
+
 @dataclass
 class CycleRecord:
     """Per-cycle figures kept for tests, benchmarks and the status frame."""
@@ -123,7 +131,8 @@ class GatewayCore:
     def __init__(self, cfg: GatewayConfig, codec: Codec, store: LatestValueStore,
                  controller: Controller, estimator: Estimator, localiser: Localiser,
                  sampler: PreviewSampler, r_front: float,
-                 tracker: PowertrainTracker | None = None) -> None:
+                 tracker: PowertrainTracker | None = None,
+                 mass: MassEstimator | None = None) -> None:
         self.cfg, self.codec, self.store = cfg, codec, store
         self.controller, self.estimator = controller, estimator
         # looked up once: a protocol check costs about 10 us, each cycle
@@ -137,6 +146,9 @@ class GatewayCore:
         self.status_every = max(1, round(table.by_name["GW_Status"].period_s / self.period))
         self.ident_every = max(1, round(table.by_name["GW_Ident"].period_s / self.period))
         self.tracker = tracker
+        adaptive = mass is not None and isinstance(controller, MassAdaptiveController)
+        self._set_mass = controller.set_mass if adaptive else None  # type: ignore[attr-defined]
+        self.mass = mass if adaptive else None
         self.safety = SafetyState()
         self.limiter = LimiterState()
         self.last = CycleRecord()
@@ -161,6 +173,8 @@ class GatewayCore:
         if inv is not None and int(inv.decoded.values["InverterState"]) == INVERTER_FAULT_STATE:
             faults |= FaultBit.INVERTER_FAULT
         est = self._estimate(faults)
+        if self.mass is not None:
+            self._weigh(self.mass, est)
         loc = self._localise(now, est)
         if not loc.valid:
             faults |= FaultBit.LOCALISATION
@@ -213,6 +227,21 @@ class GatewayCore:
         if not self._seen_all:
             self._seen_all = all(self.store.get(n) is not None for n in NEEDED)
         return self._seen_all
+
+    def _weigh(self, mass: MassEstimator, est: Estimate | None) -> None:
+        """Feed the mass estimate; the controller predicts with a new mass when it says so."""
+        if est is None:
+            mass.gap()
+            return
+        try:
+            new = mass.observe(est.motor_torque, est.speed, est.accel)
+            if new is not None and self._set_mass is not None:
+                self._set_mass(new)
+                self._rlog.log(logging.INFO, "mass", "prediction model follows the mass "
+                               "estimate", mass_kg=round(new, 1), samples=mass.samples)
+        except Exception as exc:  # the estimate must never take the loop down
+            mass.gap()
+            self._rlog.warning("mass", "mass estimate failed", error=repr(exc))
 
     def _track(self, tracker: PowertrainTracker, now: float, command: float) -> None:
         """Feed the powertrain identification; retime the controller when it says so."""

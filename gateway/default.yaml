@@ -105,6 +105,20 @@ identification:          # powertrain pure delay and lag from the car's own CAN 
   max_rmse_ratio: 0.1     # an event whose fit error exceeds this share of its step is rejected
   max_window_s: 3.0       # a longer stretch of changes is fitted in windows of this length
 
+mass_estimation:         # the car's total mass from the pull-away, for the NMPC's prediction (gateway/mass.py)
+  enabled: false          # estimate it and let the prediction model follow (opt-in: README)
+  min_kg: 400.0           # bounds of the estimate
+  max_kg: 800.0
+  min_torque_nm: 20.0     # a sample counts while the reported motor torque is at least this ...
+  steady_nm: 2.0          # ... and has stayed within this ...
+  settle_s: 0.3           # ... for this long (the filtered acceleration has caught up)
+  min_speed_m_s: 1.0      # ... above this speed
+  min_samples: 100        # the controller follows once this many samples are in (one per period)
+  forgetting_s: 60.0      # time constant of the exponential forgetting, in sample time
+  step_pct: 3.0           # ... in steps of at least this share of the mass it predicts with
+  cautious: true          # ... and never above controller.model's mass: a model heavier than the
+                          # car it drives corrects more than the car takes (README)
+
 plausibility:             # physical bounds on the frames without E2E protection (gateway/plausibility.py)
   enabled: true
   wheel_accel_max_rad_s2: 1000.0  # largest change of a wheel speed per second (scenarios: 199)

@@ -227,6 +227,35 @@ def _corner_table(p: ModelParams) -> dict[str, FloatArray]:
     }
 
 
+def _mass_entries(p: ModelParams, mass: Any) -> dict[str, Any]:
+    """The entries of `_corner_table` that depend on the total mass, for a total mass
+    `mass` that may be symbolic (a run-time parameter of the NMPC): the sprung centre of
+    mass moves with it (the `ModelParams` properties of the same names), and the static
+    loads scale with it."""
+    m_s = mass - 2.0 * (p.mass_unsprung_front + p.mass_unsprung_rear)
+    a_s = (mass * p.cg_to_front - 2.0 * p.mass_unsprung_rear * p.wheelbase) / m_s
+    hubs = 2.0 * (p.mass_unsprung_front * p.radius_front + p.mass_unsprung_rear * p.radius_rear)
+    h_s = (mass * p.cg_height - hubs) / m_s
+    b_s = p.wheelbase - a_s
+    f_front = mass * p.gravity * p.cg_to_rear / (2.0 * p.wheelbase)
+    f_rear = mass * p.gravity * p.cg_to_front / (2.0 * p.wheelbase)
+    fz0 = [f_front, f_front, f_rear, f_rear]
+    m_u = [p.mass_unsprung_front] * 2 + [p.mass_unsprung_rear] * 2
+    k_r = [p.tyre_radial_stiffness_front] * 2 + [p.tyre_radial_stiffness_rear] * 2
+    return {"x": [a_s, a_s, -b_s, -b_s],
+            "lever": [h_s - p.radius_front] * 2 + [h_s - p.radius_rear] * 2,
+            "fz0": fz0, "fs0": [f - m * p.gravity for f, m in zip(fz0, m_u, strict=True)],
+            "delta0": [f / k for f, k in zip(fz0, k_r, strict=True)], "mass_sprung": m_s}
+
+
+def _table(p: ModelParams, mass: Any) -> tuple[dict[str, Any], Any]:
+    """Corner constants and the sprung mass: the cached ones, or at total mass `mass`."""
+    if mass is None:
+        return _corner_table(p), p.mass_sprung
+    entries = _mass_entries(p, mass)
+    return {**_corner_table(p), **entries}, entries["mass_sprung"]
+
+
 def halfshaft_torque(twist: Any, rate: Any, p: ModelParams) -> Any:
     """Torque of both half-shafts (eqs 19-22, dead band smoothed as eq 22 in tanh form)."""
     alpha, a_d = p.backlash_half, p.lash_shape
@@ -241,9 +270,11 @@ def case_inertia(p: ModelParams) -> float:
     return p.motor_inertia * p.gear_ratio**2
 
 
-def rolling_resistance(v: Any, p: ModelParams) -> Any:
-    """Total rolling resistance force, eq 15 applied to the whole vehicle."""
-    return (p.roll_f0 + p.roll_f2 * v**2) * p.mass_total * p.gravity
+def rolling_resistance(v: Any, p: ModelParams, mass: Any = None) -> Any:
+    """Total rolling resistance force, eq 15 applied to the whole vehicle (of total mass
+    `mass`, symbolic or not; None: the parameters' own)."""
+    m = p.mass_total if mass is None else mass
+    return (p.roll_f0 + p.roll_f2 * v**2) * m * p.gravity
 
 
 def drag(v: Any, p: ModelParams) -> Any:
@@ -257,7 +288,8 @@ def reference_accel(torque_request: float, v: float, params: ModelParams) -> flo
     return float(force / params.mass_equivalent)
 
 
-def dynamics(x: Any, torque_cmd: Any, w: Any, tan_beta: Any, p: ModelParams) -> Any:
+def dynamics(x: Any, torque_cmd: Any, w: Any, tan_beta: Any, p: ModelParams,
+             mass: Any = None) -> Any:
     """State derivative (CasADi SX/MX): x (24), motor command, road w (4), tan(beta) (4).
 
     Body: eq 12 (longitudinal, all four bushings and drag eq 14), eq 5 (heave), pitch
@@ -265,18 +297,19 @@ def dynamics(x: Any, torque_cmd: Any, w: Any, tan_beta: Any, p: ModelParams) -> 
     (longitudinal, bushing eq 13, tyre eq 11 resolved normal to the road, rolling
     resistance eq 15, rear drive force; apparent mass eq 16) and eq 10 (vertical,
     suspension eq 6-7 linear, tyre eq 11). Motor: eq 27. Drivetrain: half-shaft torque
-    eqs 19-22 between the case (eqs 24-26, equal sides) and the rear wheels.
+    eqs 19-22 between the case (eqs 24-26, equal sides) and the rear wheels. `mass`: the
+    total mass, when it is a run-time parameter (None: `p.mass_total`).
     """
     if not p.compliant:
-        return _dynamics(x, torque_cmd, w, tan_beta, p, None)
+        return _dynamics(x, torque_cmd, w, tan_beta, p, None, mass)
     return _dynamics(x, torque_cmd, w, tan_beta, p,
-                     halfshaft_torque(x[IX_TW], x[IX_TW_DOT], p))
+                     halfshaft_torque(x[IX_TW], x[IX_TW_DOT], p), mass)
 
 
 def _dynamics(x: Any, torque_cmd: Any, w: Any, tan_beta: Any, p: ModelParams,
-              t_shaft: Any) -> Any:
+              t_shaft: Any, mass: Any = None) -> Any:
     """`dynamics` with the half-shaft torque `t_shaft` given (None: rigid drivetrain)."""
-    c = _corner_table(p)
+    c, m_s = _table(p, mass)
     v, z_b, pitch, z_b_dot, pitch_dot = x[0], x[1], x[2], x[3], x[4]
     t_m = x[IX_TM]
     bush_body = []
@@ -303,7 +336,7 @@ def _dynamics(x: Any, torque_cmd: Any, w: Any, tan_beta: Any, p: ModelParams,
         tyre_z.append((c["k_r"][i] * cos_b - k_t * sin_b) * delta
                       + (p.tyre_radial_damping * cos_b - c_t * sin_b) * delta_dot)
     # eq 12 for the whole sprung mass
-    accel = (sum(bush_body) - drag(v, p)) / p.mass_sprung
+    accel = (sum(bush_body) - drag(v, p)) / m_s
     roll_coef = p.roll_f0 + p.roll_f2 * v**2
     dx_ddot = []
     z_u_ddot = []
@@ -313,7 +346,7 @@ def _dynamics(x: Any, torque_cmd: Any, w: Any, tan_beta: Any, p: ModelParams,
                  + drive[i])
         dx_ddot.append(f_hub / c["m_hub"][i] - accel)  # eq 17, relative to the body
         z_u_ddot.append((tyre_z[i] - susp[i]) / c["m_u"][i] - p.gravity)  # eq 10
-    z_b_ddot = sum(susp) / p.mass_sprung - p.gravity  # eq 5
+    z_b_ddot = sum(susp) / m_s - p.gravity  # eq 5
     pitch_moment = (-sum(c["x"][i] * susp[i] for i in range(4))
                     - sum(bush_body[i] * c["lever"][i] for i in range(4))
                     - (p.gear_ratio * p.efficiency * t_m if t_shaft is None else t_shaft))
@@ -330,15 +363,15 @@ def _dynamics(x: Any, torque_cmd: Any, w: Any, tan_beta: Any, p: ModelParams,
                       *rates, *dx_ddot, *vrates, *z_u_ddot, t_m_dot, x[IX_TW_DOT], tw_ddot)
 
 
-def body_accel(x: Any, p: ModelParams) -> Any:
+def body_accel(x: Any, p: ModelParams, mass: Any = None) -> Any:
     """Output z of eq 35: sprung-mass longitudinal acceleration (CasADi SX/MX)."""
-    c = _corner_table(p)
+    c, m_s = _table(p, mass)
     force = 0
     for i in range(4):
         defl = x[IX_DX.start + i] + x[IX_PITCH] * c["lever"][i]
         defl_dot = x[IX_DX_DOT.start + i] + x[IX_PITCH_DOT] * c["lever"][i]
         force = force + c["k_x"][i] * defl + c["c_x"][i] * defl_dot
-    return (force - drag(x[IX_V], p)) / p.mass_sprung
+    return (force - drag(x[IX_V], p)) / m_s
 
 
 @functools.lru_cache(maxsize=16)

@@ -216,9 +216,9 @@ class ParamLayout:
     """Slices of the packed parameter vector.
 
     p = [x0, preview (row-major), pending, T_req, u_prev, q_acc, q_terminal, r_du, r_u,
-    q_speed, speed_offset, delay interval lengths, motor lag]:
-    the weights, the delay and the lag are parameters, so that one compiled function
-    serves every tuning and every identified powertrain.
+    q_speed, speed_offset, delay interval lengths, motor lag, total mass]:
+    the weights, the delay, the lag and the mass are parameters, so that one compiled
+    function serves every tuning, every identified powertrain and every estimated load.
     """
 
     n_nodes: int
@@ -263,8 +263,12 @@ class ParamLayout:
         return self.torque_request + 8 + self.n_pending
 
     @property
-    def size(self) -> int:
+    def mass(self) -> int:
         return self.torque_request + 9 + self.n_pending
+
+    @property
+    def size(self) -> int:
+        return self.torque_request + 10 + self.n_pending
 
 
 @dataclass(frozen=True)
@@ -274,6 +278,7 @@ class _Quadricycle:
     p: ModelParams
     n_states: int = N_STATES
     lag: Any = None  # the motor lag as a parameter (eq 27); None: p.motor_lag
+    mass: Any = None  # the total mass as a parameter; None: p.mass_total
 
     @property
     def pure_delay(self) -> float:
@@ -288,19 +293,21 @@ class _Quadricycle:
         return self.p.torque_max
 
     def derivative(self, x: Any, cmd: Any, w: Any, tan_beta: Any, torque_request: Any) -> Any:
-        d = dynamics(x, cmd, w, tan_beta, self.p)
+        d = dynamics(x, cmd, w, tan_beta, self.p, self.mass)
         if self.lag is None:
             return d
         return ca.vertcat(d[:IX_TM], (cmd - x[IX_TM]) / self.lag,  # eq 27, lag a parameter
                           d[IX_TM + 1:])
 
     def accel(self, x: Any, torque_request: Any) -> Any:
-        return body_accel(x, self.p)
+        return body_accel(x, self.p, self.mass)
 
     def reference(self, torque_request: Any, v: Any) -> Any:
         p = self.p
-        return (p.drive_force(torque_request) - rolling_resistance(v, p)
-                - drag(v, p)) / p.mass_equivalent  # eq 37
+        m_eq = p.mass_equivalent if self.mass is None else (
+            p.mass_equivalent - p.mass_total + self.mass)
+        return (p.drive_force(torque_request) - rolling_resistance(v, p, self.mass)
+                - drag(v, p)) / m_eq  # eq 37
 
 
 def _rk4(x: Any, cmd: Any, road0: Any, road1: Any, h: Any, model: PredictionModel,
@@ -386,9 +393,10 @@ class _Setup:
 
 
 def _model_of(params: Model, p: Any, layout: ParamLayout) -> PredictionModel:
-    """The prediction model, the motor lag read from the packed parameters `p`."""
-    return (_Quadricycle(params, lag=p[layout.motor_lag]) if isinstance(params, ModelParams)
-            else params)
+    """The prediction model, the motor lag and the total mass read from the packed
+    parameters `p`."""
+    return (_Quadricycle(params, lag=p[layout.motor_lag], mass=p[layout.mass])
+            if isinstance(params, ModelParams) else params)
 
 
 def _setup(settings: NmpcSettings, params: Model, sym: Any) -> _Setup:

@@ -74,6 +74,7 @@ class ReferenceSolver:
         p[lay.speed_offset] = speed_offset
         p[lay.delay_h] = self.ocp.grid.delay_intervals(self.settings.delay(self.params))
         p[lay.motor_lag] = getattr(self.params, "motor_lag", 1.0)
+        p[lay.mass] = getattr(self.params, "mass_total", 1.0)
         n = self.ocp.grid.n_controls
         lo, hi = correction_bounds(torque_request, self.settings, self.params)
         u0 = np.zeros(n) if guess is None else np.asarray(guess, dtype=np.float64)

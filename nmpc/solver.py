@@ -270,6 +270,7 @@ class RtiController:
         self._delay = s.delay(self.params)
         self._delay_h = o.grid.delay_intervals(self._delay)
         self._lag = float(getattr(self.params, "motor_lag", 1.0))
+        self._mass = float(getattr(self.params, "mass_total", 1.0))
         self._times = o.grid.node_times_for(self._delay)
         self._starts = np.array(o.grid.control_starts)
         self._shift = shift_index(self._starts, s.loop_dt)
@@ -295,7 +296,7 @@ class RtiController:
         lay = o.layout
         self._slots = (lay.x0, lay.preview, lay.pending, lay.torque_request,
                        lay.prev_correction, lay.weights, lay.speed_offset, lay.delay_h,
-                       lay.motor_lag)
+                       lay.motor_lag, lay.mass)
         self._weights = weight_vector(s)
         self._budget_ms = s.budget_ms
         self.failures: dict[str, int] = {}
@@ -364,6 +365,20 @@ class RtiController:
         self._set_ahead()
 
     @property
+    def mass(self) -> float:
+        """The total mass of the prediction model now [kg]."""
+        return self._mass
+
+    def set_mass(self, mass: float) -> None:
+        """Predict with another total mass from the next solve (the quadricycle's model;
+        the paper's SUV models ignore it)."""
+        if not mass > 2.0 * (getattr(self.params, "mass_unsprung_front", 0.0)
+                             + getattr(self.params, "mass_unsprung_rear", 0.0)):
+            raise ValueError(f"total mass must exceed the unsprung masses, got {mass}")
+        self._mass = float(mass)
+        self._prepared = self._solved = False  # matrices of the former mass
+
+    @property
     def preview_shape(self) -> tuple[int, int]:
         return (len(self._times), ROAD_ROWS)
 
@@ -400,7 +415,7 @@ class RtiController:
     def _pack(self, out: FloatArray, x0: ArrayLike, preview: ArrayLike, pending: ArrayLike,
               torque_request: float, prev_correction: float,
               speed_offset: float = 0.0) -> None:
-        ix0, iroad, ipend, ireq, iprev, iw, ioff, idelay, ilag = self._slots
+        ix0, iroad, ipend, ireq, iprev, iw, ioff, idelay, ilag, imass = self._slots
         x = np.asarray(x0, dtype=np.float64)
         road = np.asarray(preview, dtype=np.float64)
         pend = np.asarray(pending, dtype=np.float64)
@@ -417,6 +432,7 @@ class RtiController:
         out[ioff] = speed_offset
         out[idelay] = self._delay_h
         out[ilag] = self._lag
+        out[imass] = self._mass
         if not math.isfinite(out.sum()):
             raise _Failure("nan_input")
 

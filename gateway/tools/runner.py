@@ -147,6 +147,8 @@ def retune(ctrl: NmpcController, weights: dict[str, float]) -> None:
     settings = _set_weights(ctrl.settings, {k: weights[k] for k in WEIGHT_NAMES if k in weights})
     ctrl.settings = solver.settings = settings
     solver._weights[:] = weight_vector(settings)
+    if ctrl.mass_kg != ctrl.params.mass_total:  # a mass estimate of the previous run
+        ctrl.set_mass(ctrl.params.mass_total)
     solver._warm_up()
     ctrl.reset()
     ctrl._pending.clear()

@@ -128,3 +128,34 @@ def test_state_builder_equals_steady_state_with_travel(params: ModelParams) -> N
             assert no_twist[m.IX_TW] == 0.0 and ref[m.IX_TW] != 0.0
             no_twist[m.IX_TW] = ref[m.IX_TW]
         np.testing.assert_array_equal(no_twist, ref)
+
+
+@pytest.mark.parametrize("compliant", [False, True])
+def test_a_mass_parameter_predicts_as_a_model_of_that_mass(compliant: bool) -> None:
+    """The run-time total mass (the NMPC's `mass` slot) gives the dynamics, the output and
+    the reference of a model built with that mass (sprung centre of mass, static loads)."""
+    from dataclasses import replace
+
+    from nmpc.ocp import _Quadricycle
+
+    base = replace(P, halfshaft_stiffness=3500.0 if compliant else 0.0)
+    heavy = replace(base, mass_total=640.0)
+    msym = ca.SX.sym("m")
+    rng = np.random.default_rng(3)
+    x = steady_state(9.0, 6.0, heavy) + rng.normal(size=m.N_STATES) * 1e-3
+    w, tb = rng.normal(size=4) * 0.01, rng.normal(size=4) * 0.05
+    with_param = ca.Function("fp", [_X, _U, _W, _B, msym],
+                             [dynamics(_X, _U, _W, _B, base, msym), m.body_accel(_X, base, msym)])
+    built = ca.Function("fb", [_X, _U, _W, _B], [dynamics(_X, _U, _W, _B, heavy),
+                                                  m.body_accel(_X, heavy)])
+    d_p, a_p = with_param(x, 7.0, w, tb, 640.0)
+    d_b, a_b = built(x, 7.0, w, tb)
+    assert np.allclose(np.array(d_p), np.array(d_b), rtol=1e-12, atol=1e-9)
+    assert float(a_p) == pytest.approx(float(a_b), rel=1e-12, abs=1e-12)
+    ref_p = _Quadricycle(base, mass=640.0).reference(7.0, 9.0)
+    assert float(ref_p) == pytest.approx(reference_accel(7.0, 9.0, heavy), rel=1e-12)
+    # and the nominal mass as a parameter is the nominal model
+    d_n, _ = with_param(x, 7.0, w, tb, base.mass_total)
+    d_0 = ca.Function("f0", [_X, _U, _W, _B], [dynamics(_X, _U, _W, _B, base)])(x, 7.0, w, tb)
+    assert np.allclose(np.array(d_n), np.array(d_0), rtol=1e-12, atol=1e-9)
+    assert not np.allclose(np.array(d_p), np.array(d_0), rtol=1e-6, atol=1e-6)

@@ -45,7 +45,8 @@ def test_layout_is_contiguous() -> None:
     assert lay.pending == slice(304, 314)
     assert (lay.torque_request, lay.prev_correction) == (314, 315)
     assert lay.weights == slice(316, 321) and lay.speed_offset == 321
-    assert lay.delay_h == slice(322, 332) and lay.motor_lag == 332 and lay.size == 333
+    assert lay.delay_h == slice(322, 332) and lay.motor_lag == 332
+    assert lay.mass == 333 and lay.size == 334
 
 
 def test_delay_intervals_run_time() -> None:

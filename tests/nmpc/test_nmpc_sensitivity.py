@@ -35,6 +35,7 @@ def _point(settings: NmpcSettings, params: ModelParams, seed: int) -> tuple[np.n
     p[lay.speed_offset] = rng.normal() * 0.1
     p[lay.delay_h] = o.grid.delay_intervals(settings.delay(params))
     p[lay.motor_lag] = params.motor_lag
+    p[lay.mass] = params.mass_total * float(rng.uniform(0.8, 1.2))
     u = rng.uniform(-15.0, 15.0, size=o.grid.n_controls)
     return u, p
 
