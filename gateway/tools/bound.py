@@ -319,14 +319,22 @@ def _outcome(res: TraceResult, full: FloatArray, objective: float, source: str,
         u=[float(x) for x in full])
 
 
+def sent_corrections(records: Sequence[Any]) -> list[float]:
+    """Each cycle's correction as GW_TorqueCorrection carries it (0.01 N m, rounded as
+    `GatewayCore.cycle` sends it): what the plant applied, and a start of the searches that
+    does not move with the last bits of the controller's arithmetic."""
+    return [round(r.correction, 2) for r in records]
+
+
 def compute_bounds(cfg: GatewayConfig, scenario: Scenario, plant_params: PlantParams, seed: int = 0,
                    nmpc_corrections: Sequence[float] | None = None, cache: bool = True,
                    progress: Progress | None = None, out: Path | None = None,
                    passive: Any = None, nmpc: Any = None, lead_in: bool = False) -> Bounds:
     """Both bounds of `scenario` (`bound`, `bound_gateway`), replayed and measured.
 
-    `nmpc_corrections`: the NMPC's applied correction of every gateway cycle (index k at
-    t = (k + 1) dt, as `LockstepResult.records`); None runs the NMPC. `passive` / `nmpc`:
+    `nmpc_corrections`: the NMPC's correction of every gateway cycle as sent
+    (`sent_corrections`; index k at t = (k + 1) dt, as `LockstepResult.records`); None
+    runs the NMPC. `passive` / `nmpc`:
     the demo's runs (DemoRun) when already made. `out`: write the bounds' traces there
     (`bound.log`, `bound_gateway.log`; the runs are in `Bounds.runs`). `cache`: use a
     result cached in the user cache folder (`cache_dir`); False recomputes. A computed
@@ -335,7 +343,7 @@ def compute_bounds(cfg: GatewayConfig, scenario: Scenario, plant_params: PlantPa
     """
     say = progress or (lambda _text: None)
     if nmpc is not None and nmpc_corrections is None:
-        nmpc_corrections = [r.correction for r in nmpc.run.records]
+        nmpc_corrections = sent_corrections(nmpc.run.records)
     key = cache_key(cfg, scenario, plant_params, seed, nmpc_corrections, lead_in)
     path = cache_dir() / f"{scenario.name}_{key}.json"
     if cache and path.exists():
@@ -401,7 +409,7 @@ def _compute(cfg: GatewayConfig, scenario: Scenario, params: PlantParams, seed: 
     if nmpc_corr is None:
         say("bound: NMPC run")
         nmpc = _plain_run("nmpc", cfg, scenario, params, seed)
-        nmpc_corr = [r.correction for r in nmpc.run.records]
+        nmpc_corr = sent_corrections(nmpc.run.records)
     dt = passive.run.core.period
     n_all = len(passive.run.records) + 1
     nmpc_full = np.concatenate(([0.0], np.asarray(nmpc_corr, dtype=float)))[:n_all]

@@ -167,7 +167,7 @@ def _timing_bound(cfg: GatewayConfig, scenario: Scenario, params: PlantParams,
                                 opt.SPEED_WEIGHT))
         for p, r, st in zip(plants, passives, setups, strict=True)]) for a in opt.SMOOTHING]
     u_plain = np.asarray(plain.bound.u, dtype=float)
-    u_nmpc = np.array([0.0] + [r.correction for r in nmpc.run.records])
+    u_nmpc = np.array([0.0, *bnd.sent_corrections(nmpc.run.records)])
     starts = {"nmpc": _window(u_nmpc, k_lo, k_hi), "bound": _window(u_plain, k_lo, k_hi),
               "bound-halved": 0.5 * _window(u_plain, k_lo, k_hi),
               "zero": np.zeros(k_hi - k_lo)}

@@ -211,7 +211,7 @@ def test_compute_bounds_from_corrections_alone(bounds: Any,
     monkeypatch.setattr(opt, "SMOOTHING", (2000.0,))
     monkeypatch.setattr(opt, "ITERATIONS", (2,))
     b = bounds
-    corr = [r.correction for r in b["nmpc"].run.records]
+    corr = bound.sent_corrections(b["nmpc"].run.records)
     res = bound.compute_bounds(b["cfg"], b["sc"], b["params"], 0, nmpc_corrections=corr,
                                cache=False)
     # the NMPC's corrections replayed through the gateway give the NMPC's own objective
