@@ -84,6 +84,7 @@ class NmpcController:
         self.twist = TwistObserver(params, settings.loop_dt, twist_gain_rate, twist_gain)
         self._states = StateBuilder(params)
         self._model = params  # at the mass predicted with now (`set_mass`)
+        self._next_mass: float | None = None
 
     def state_from(self, est: Estimate, torque_request: float) -> np.ndarray:
         """Full model state from the estimate (quasi-static where unmeasured; the static
@@ -105,6 +106,8 @@ class NmpcController:
     def step(self, est: Estimate, preview: np.ndarray, torque_request: float,
              prev_correction: float) -> ControlOutput:
         """One RTI step; a failure comes back as ok=False with zero correction."""
+        if self._next_mass is not None:  # not applied by a preparation since `set_mass`
+            self._apply_mass()
         x0 = self.state_from(est, torque_request)
         res = self.solver.solve(x0, preview, self.pending(torque_request), torque_request,
                                 prev_correction, self.speed_offset(est.speed, torque_request))
@@ -126,7 +129,10 @@ class NmpcController:
         self._pending.append(total_torque)
 
     def prepare(self) -> None:
-        """The RTI's preparation of the next step (`RtiController.prepare`)."""
+        """The RTI's preparation of the next step (`RtiController.prepare`), after a new
+        mass is applied (`set_mass`)."""
+        if self._next_mass is not None:
+            self._apply_mass()
         self.solver.prepare()
 
     def reset(self) -> None:
@@ -157,10 +163,19 @@ class NmpcController:
         return self.solver.mass
 
     def set_mass(self, mass_kg: float) -> None:
-        """Predict with another total mass from the next step: the solver's parameter, and
-        the quasi-static states and the reference built for that mass."""
-        self.solver.set_mass(mass_kg)
-        self._model = replace(self.params, mass_total=float(mass_kg))
+        """Predict with another total mass from the next step. The work (the solver's
+        parameter, and the quasi-static states and the reference built for that mass: about
+        7 ms) is done in the next `prepare`, off the path from the inputs to the frame."""
+        if not mass_kg > 0.0:
+            raise ValueError(f"mass must be positive, got {mass_kg}")
+        self._next_mass = float(mass_kg)
+
+    def _apply_mass(self) -> None:
+        mass, self._next_mass = self._next_mass, None
+        if mass is None or mass == self.solver.mass:
+            return
+        self.solver.set_mass(mass)
+        self._model = replace(self.params, mass_total=mass)
         self._states = StateBuilder(self._model)
 
 

@@ -67,7 +67,7 @@ class MassEstimator:
         hist.append(torque)
         if (len(hist) < self._window or torque < cfg.min_torque_nm or speed < cfg.min_speed_m_s
                 or max(hist) - min(hist) > cfg.steady_nm
-                or not (math.isfinite(speed) and math.isfinite(accel))):
+                or not (math.isfinite(speed) and math.isfinite(accel) and math.isfinite(torque))):
             return None
         phi = accel + p.gravity * (p.roll_f0 + p.roll_f2 * speed * speed)
         y = p.drive_force(torque) - drag(speed, p) - self._m_rot * accel

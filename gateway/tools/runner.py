@@ -136,7 +136,8 @@ def retune(ctrl: NmpcController, weights: dict[str, float]) -> None:
     """Write new cost weights into a built NMPC and return it to its constructed state.
 
     Touches internals (there is no public setter yet): the weight vector that the solver
-    packs into the parameter vector, and the delay history; then the constructor's
+    packs into the parameter vector, the delay history and the prediction's mass (back to
+    the model's, after a run with `mass_estimation`); then the constructor's
     warm-up solve (which clears the warm start and the failure counters) and the public
     `reset` (reference speed). `tests/test_tune.py` checks that a retuned controller
     reproduces a freshly built one exactly.
@@ -147,8 +148,8 @@ def retune(ctrl: NmpcController, weights: dict[str, float]) -> None:
     settings = _set_weights(ctrl.settings, {k: weights[k] for k in WEIGHT_NAMES if k in weights})
     ctrl.settings = solver.settings = settings
     solver._weights[:] = weight_vector(settings)
-    if ctrl.mass_kg != ctrl.params.mass_total:  # a mass estimate of the previous run
-        ctrl.set_mass(ctrl.params.mass_total)
+    ctrl.set_mass(ctrl.params.mass_total)  # not a mass estimate of the previous run
+    ctrl._apply_mass()
     solver._warm_up()
     ctrl.reset()
     ctrl._pending.clear()

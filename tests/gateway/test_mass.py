@@ -92,6 +92,9 @@ def test_small_differences_and_bounds() -> None:
     assert _feed(low, _pull_away(420.0)) == [500.0]
     est = MassEstimator(MassSettings(cautious=False), P, DT)
     assert est.observe(57.0, float("nan"), 1.0) is None and est.samples == 0
+    for _ in range(50):
+        assert est.observe(float("inf"), 5.0, 1.0) is None
+    assert est.samples == 0
 
 
 def test_bounds_in_the_wrong_order_are_a_config_error(tmp_path: Path) -> None:
@@ -129,6 +132,20 @@ def test_lockstep_prediction_follows_a_light_car_only() -> None:
         masses[plant_mass] = ctrl.mass_kg
     assert masses[470.0] == pytest.approx(470.0, rel=0.03)
     assert masses[554.0] == masses[665.0] == cfg.controller.model.mass_total
+
+
+def test_a_new_mass_is_applied_in_the_preparation_off_the_frame_path() -> None:
+    from gateway.assemble import make_controller
+    from gateway.controller import NmpcController
+
+    ctrl = make_controller(load_config(None), DT)
+    assert isinstance(ctrl, NmpcController)
+    ctrl.set_mass(480.0)
+    assert ctrl.mass_kg == P.mass_total  # not yet
+    ctrl.prepare()
+    assert ctrl.mass_kg == 480.0
+    with pytest.raises(ValueError):
+        ctrl.set_mass(float("nan"))
 
 
 def test_solver_rejects_a_mass_below_the_unsprung_masses() -> None:
