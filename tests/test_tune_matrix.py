@@ -17,6 +17,7 @@ from gateway.tools import kpi
 from gateway.tools import tune_matrix as tm
 from gateway.tools.robustness import Cell, CellResult, Matrix, RobustSetup
 from gateway.tools.runner import TUNABLE_NAMES, RunOutcome
+from tests.test_robustness import SMALL  # one training and one held-out cell
 
 CELLS = (Cell("a", "nominal", "training"), Cell("b", "nominal", "training"),
          Cell("c", "nominal", "training"))
@@ -87,15 +88,6 @@ def test_csv_and_best_yaml(tmp_path: Path) -> None:
         "lash_rate_weight"] == load_config(None).controller.nmpc.lash_rate_weight
 
 
-SMALL = """\
-scenarios:
-  bump-3x25cm-30kmh: {bump: {height_m: 0.03, length_m: 0.25, speed_kmh: 30}}
-plants:
-  mass-665kg: {mass_kg: 665}
-cells:
-  - {scenario: bump-3x25cm-30kmh, plant: nominal, set: training}
-  - {scenario: bump-3x25cm-30kmh, plant: mass-665kg, set: held-out}
-"""
 
 
 @pytest.mark.slow
