@@ -14,6 +14,8 @@ the delay part has one interval per loop period up to the largest delay (``max_d
 each of a parametric length (`delay_intervals`): D = n periods + a fraction f is the
 last n intervals of a full period, one of f before them and zero-length ones (identity
 steps) before that. ``pending`` keeps one command per interval, oldest first.
+The total mass is a parameter too (`ParamLayout.mass`), for an estimated load: the
+sprung centre of mass and the static loads follow it (`nmpc.model._mass_entries`).
 
 Time grid. D in loop periods, then the control steps (default four of 10 ms and four of
 50 ms: their sum is 0.24 s, although §6.2 calls the horizon 200 ms). Each interval is
