@@ -31,6 +31,8 @@ def test_the_lash_robust_preset_is_a_config_with_the_lash_aware_model() -> None:
     assert cfg.controller.nmpc.iterations > 1 and cfg.controller.nmpc.q_speed == 0.0
     assert packaged.controller.model.halfshaft_stiffness == 0.0
     assert cfg.safety == packaged.safety and cfg.controller.kind == "nmpc"
+    assert cfg.controller.nmpc.lash_rate_weight > 0.0  # without it, chatter across the lash
+    assert cfg.mass_estimation.enabled and cfg.mass_estimation.cautious
 
 
 def test_realtime_section_loads(tmp_path: Path) -> None:

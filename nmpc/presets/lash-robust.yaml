@@ -1,13 +1,15 @@
 # The lash-aware NMPC with the twist observer: the prediction model carries the half-shaft
 # twist and the backlash dead band (eqs 19-26), three Gauss-Newton iterations per cycle.
-# Weights as packaged (q_speed 0) but r_du 5e-4 and the compensated delay 0.11 s (the
-# drivetrain's take-up, which the rigid model's 0.13 s stands for, is in this model).
-# On the robustness matrix (`quadgw study robustness --jobs 2 --config this-file --json`):
-# no cell of 46 harmed, min -0.8 %, median 9.1 / 16.0 % (rms_acc_error / vdv), against 4
-# harmed, min -3.1 %, median 8.7 / 12.6 % for the packaged rigid controller; but
-# zebra-bump-late-enable only 14.0 / 20.8 % against 20.8 / 26.0 %, and on other matrices
-# it harms cells the packaged controller does not (README: "Robust comfort control").
-# quadgw run --config this-file.
+# Weights as packaged (q_speed 0) but r_du 5e-4, the compensated delay 0.11 s (the
+# drivetrain's take-up, which the rigid model's 0.13 s stands for, is in this model) and
+# the lash-zone term at 3e-4 (without it this model chatters across the lash on small
+# bumps); the mass estimate on (cautious). On four matrices, 94 cells (`quadgw study
+# robustness --jobs 2 --config this-file --json`, and `--matrix` for the made-up ones):
+# 3 harmed, the worst -5.8 % (the 2 x 40 cm bump at 30 km/h), against 10 harmed, the
+# worst -10.2 %, for the packaged rigid controller; on the packaged matrix 1 harmed,
+# median 7.6 / 12.8 % (rms_acc_error / vdv) against 4 and 8.7 / 12.6 %;
+# zebra-bump-late-enable 15.4 / 21.1 % against 20.8 / 26.0 % (README: "Robust comfort
+# control"). quadgw run --config this-file.
 controller:
   model:
     halfshaft_stiffness: 3500.0
@@ -16,6 +18,8 @@ controller:
     iterations: 3
     q_speed: 0.0
     r_du: 0.0005
-    lash_rate_weight: 0.0   # the lash-aware model predicts the crossing itself
+    lash_rate_weight: 0.0003
   twist_gain: 0.5
   twist_gain_rate: 20.0
+mass_estimation:
+  enabled: true
