@@ -199,24 +199,20 @@ def _corner_table(p: ModelParams) -> dict[str, FloatArray]:
         out[list(rear)] = rv
         return out
 
-    a_s = p.sprung_cg_to_front
-    b_s = p.wheelbase - a_s
-    fz0 = per(p.mass_total * p.gravity * p.cg_to_rear / (2.0 * p.wheelbase),
-              p.mass_total * p.gravity * p.cg_to_front / (2.0 * p.wheelbase))
     m_u = per(p.mass_unsprung_front, p.mass_unsprung_rear)
     radius = per(p.radius_front, p.radius_rear)
     motor = 0.0 if p.compliant else 0.5 * p.motor_inertia * p.gear_ratio**2  # rigid: lumped
     spin = per(p.wheel_inertia_front, p.wheel_inertia_rear + motor)
     k_r = per(p.tyre_radial_stiffness_front, p.tyre_radial_stiffness_rear)
+    by_mass = _mass_entries(p, p.mass_total)
     return {
-        "x": per(a_s, -b_s),  # corner position ahead of the sprung centre of mass
-        "lever": p.sprung_cg_height - radius,  # bushing height below the sprung CG
+        # corner position ahead of the sprung centre of mass, bushing height below it,
+        # static tyre load, static suspension force, static tyre deflection
+        **{k: np.array(by_mass[k], dtype=np.float64)
+           for k in ("x", "lever", "fz0", "fs0", "delta0")},
         "m_u": m_u,
         "m_hub": m_u + spin / radius**2,  # apparent longitudinal mass of the hub
         "radius": radius,
-        "fz0": fz0,  # static tyre load
-        "fs0": fz0 - m_u * p.gravity,  # static suspension force
-        "delta0": fz0 / k_r,  # static tyre deflection
         "k_s": per(p.susp_stiffness_front, p.susp_stiffness_rear),
         "c_s": per(p.susp_damping_front, p.susp_damping_rear),
         "k_x": per(p.bush_stiffness_front, p.bush_stiffness_rear),
@@ -228,10 +224,10 @@ def _corner_table(p: ModelParams) -> dict[str, FloatArray]:
 
 
 def _mass_entries(p: ModelParams, mass: Any) -> dict[str, Any]:
-    """The entries of `_corner_table` that depend on the total mass, for a total mass
-    `mass` that may be symbolic (a run-time parameter of the NMPC): the sprung centre of
-    mass moves with it (the `ModelParams` properties of the same names), and the static
-    loads scale with it."""
+    """The entries of `_corner_table` that depend on the total mass, in CORNERS order, for
+    a total mass `mass` that may be symbolic (a run-time parameter of the NMPC): the sprung
+    centre of mass moves with it (the `ModelParams` properties of the same names, the same
+    arithmetic), and the static loads scale with it."""
     m_s = mass - 2.0 * (p.mass_unsprung_front + p.mass_unsprung_rear)
     a_s = (mass * p.cg_to_front - 2.0 * p.mass_unsprung_rear * p.wheelbase) / m_s
     hubs = 2.0 * (p.mass_unsprung_front * p.radius_front + p.mass_unsprung_rear * p.radius_rear)
