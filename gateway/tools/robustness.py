@@ -276,11 +276,6 @@ def cell_inputs(setup: RobustSetup, cell: Cell) -> tuple[PlantParams, Scenario]:
     return plant, scen
 
 
-def _failed(exc: Exception) -> RunOutcome:
-    return RunOutcome(dict.fromkeys(kpi.KPI_KEYS, math.nan),
-                      warnings=(f"{type(exc).__name__}: {exc}",))
-
-
 def evaluate_cell(setup: RobustSetup, cell: Cell) -> CellResult:
     """Passive and NMPC closed loop of one cell (NaN KPIs for a run that fails)."""
     plant, scen = cell_inputs(setup, cell)
@@ -293,7 +288,7 @@ def evaluate_cell(setup: RobustSetup, cell: Cell) -> CellResult:
         try:
             outs.append(study.closed_loop(cfg, scen, plant, setup.seed))
         except Exception as exc:  # report the cell as failed, keep the study going
-            outs.append(_failed(exc))
+            outs.append(RunOutcome.failed(exc))
     return CellResult(cell, outs[0], outs[1], _bound(setup, scen, plant) if setup.with_bound
                       else None)
 

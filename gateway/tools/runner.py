@@ -26,6 +26,7 @@ from multiprocessing import get_context
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
+import yaml
 
 from gateway.common.codec import Codec
 from gateway.common.schema import ConfigError
@@ -63,6 +64,14 @@ class RunOutcome:
     warnings: tuple[str, ...] = ()
     wall_s: float = 0.0
 
+    @classmethod
+    def failed(cls, exc: Exception) -> RunOutcome:
+        """A run that raised: NaN KPIs and the error as its warning (a study goes on)."""
+        from gateway.tools import kpi
+
+        return cls(dict.fromkeys(kpi.KPI_KEYS, math.nan),
+                   warnings=(f"{type(exc).__name__}: {exc}",))
+
 
 def passive(cfg: GatewayConfig) -> GatewayConfig:
     """The same configuration with the passive controller (correction zero)."""
@@ -87,6 +96,12 @@ def with_weights(cfg: GatewayConfig, weights: dict[str, float]) -> GatewayConfig
 def _set_weights(nmpc: NmpcSettings, w: Mapping[str, float]) -> NmpcSettings:
     values: dict[str, Any] = {k: float(w[k]) for k in TUNABLE_NAMES if k in w}
     return replace(nmpc, **values)
+
+
+def settings_yaml(weights: Mapping[str, float]) -> str:
+    """Tuned NMPC settings as a `controller: nmpc:` config snippet (YAML)."""
+    return yaml.safe_dump({"controller": {"nmpc": {k: float(v) for k, v in weights.items()}}},
+                          sort_keys=False)
 
 
 def weights_of(cfg: GatewayConfig) -> dict[str, float]:

@@ -191,8 +191,7 @@ def evaluate_unit(setup: SweepSetup, unit: SweepUnit) -> tuple[RunOutcome, RunOu
             plant, scen = variant(setup, unit)
             outs.append(study.closed_loop(cfg, scen, plant, setup.seed))
         except Exception as exc:  # report the value as failed, keep the sweep going
-            outs.append(RunOutcome(dict.fromkeys(kpi.KPI_KEYS, math.nan),
-                                   warnings=(f"{type(exc).__name__}: {exc}",)))
+            outs.append(RunOutcome.failed(exc))
     return outs[0], outs[1]
 
 

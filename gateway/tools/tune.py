@@ -29,8 +29,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from gateway.common.schema import ConfigError
 from gateway.config import GatewayConfig
 from gateway.tools import kpi
@@ -134,8 +132,7 @@ def evaluate_unit(setup: TuneSetup, unit: TuneUnit) -> RunOutcome:
     try:
         return study.closed_loop(cfg, study.scenario(unit.scenario), setup.plant, setup.seed)
     except Exception as exc:  # one bad point must not end a grid of thousands
-        return RunOutcome(dict.fromkeys(kpi.KPI_KEYS, math.nan),
-                          warnings=(f"{type(exc).__name__}: {exc}",))
+        return RunOutcome.failed(exc)
 
 
 def tune(setup: TuneSetup, grid: Mapping[str, Sequence[float]], scenarios: Sequence[str],
@@ -218,9 +215,7 @@ def best_snippet(res: TuneResult) -> str:
             f"# J = {b.cost:.6g} (passive {res.passive_cost:.6g}, "
             f"{_pct(res.passive_cost, b.cost):.1f} % lower); grid index {b.index}",
             "# Merge into the gateway configuration (controller.nmpc); valid on its own too."]
-    body = yaml.safe_dump({"controller": {"nmpc": {k: float(v) for k, v in b.weights.items()}}},
-                          sort_keys=False)
-    return "\n".join(head) + "\n" + body
+    return "\n".join(head) + "\n" + study.settings_yaml(b.weights)
 
 
 def merge(base: Mapping[str, Any], snippet: Mapping[str, Any]) -> dict[str, Any]:

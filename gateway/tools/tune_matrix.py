@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import csv
 import math
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -30,10 +29,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from gateway.common.schema import ConfigError
-from gateway.tools import kpi
 from gateway.tools import runner as study
 from gateway.tools.robustness import (
     JUDGED,
@@ -68,8 +65,7 @@ def evaluate_unit(setup: RobustSetup, unit: MatrixUnit) -> RunOutcome:
     try:
         return study.closed_loop(cfg, scen, plant, setup.seed)
     except Exception as exc:  # one bad point must not end the grid
-        return RunOutcome(dict.fromkeys(kpi.KPI_KEYS, math.nan),
-                          warnings=(f"{type(exc).__name__}: {exc}",))
+        return RunOutcome.failed(exc)
 
 
 def cell_score(r: CellResult, w1: float, w2: float) -> float:
@@ -216,9 +212,7 @@ def best_snippet(res: MatrixTuneResult) -> str:
             f"reduction of {res.w1:g} RMS + {res.w2:g} VDV, each relative to passive)",
             f"# harm_cells {b.harm_cells}, mean reduction {b.score:.2f} %; grid index {b.index}",
             "# Merge into the gateway configuration (controller.nmpc); valid on its own too."]
-    body = yaml.safe_dump({"controller": {"nmpc": {k: float(v) for k, v in b.weights.items()}}},
-                          sort_keys=False)
-    return "\n".join(head) + "\n" + body
+    return "\n".join(head) + "\n" + study.settings_yaml(b.weights)
 
 
 def _summary_line(what: str, results: Sequence[CellResult]) -> str:
@@ -248,6 +242,3 @@ def report(res: MatrixTuneResult) -> str:
                          f"{red['rms_acc_error']:+.1f} %, vdv {red['vdv']:+.1f} %")
     return "\n".join(lines)
 
-
-def err(text: str) -> None:
-    print(text, file=sys.stderr, flush=True)
