@@ -202,7 +202,7 @@ class GatewayCore:
         if faults is not FaultBit.NONE:
             self._faults_unreported |= faults
         frames = [self.codec.encode("GW_TorqueCorrection", {
-            "TorqueCorrection": round(corr, 2), "CorrectionActive": int(active)}, timestamp=now)]
+            "TorqueCorrection": corr, "CorrectionActive": int(active)}, timestamp=now)]
         if self.counters.cycles % self.status_every == 0:
             frames.append(self.status_frame(now))
         if self.tracker is not None and self.counters.cycles % self.ident_every == 0:

@@ -287,3 +287,21 @@ def test_dbc_parsed_once_per_version_of_its_file(tmp_path: Path) -> None:
     dbc.write_text(text.replace("BO_ 100 One", "BO_ 101 Other"))
     second = Codec(dbc).db  # the file changed: parsed again
     assert second is not first and [m.name for m in second.messages] == ["Other"]
+
+
+@settings(max_examples=300, deadline=None)
+@given(value=st.floats(-30.0, 30.0))
+def test_carried_is_what_a_receiver_decodes(value: float) -> None:
+    """`carried` gives the value a frame of that value decodes to, by the DBC's scale."""
+    msg = _CODEC.encode("GW_TorqueCorrection", {"TorqueCorrection": value,
+                                                "CorrectionActive": 1})
+    got = _CODEC.decode(msg)
+    assert isinstance(got, Decoded)
+    carried = _CODEC.carried("GW_TorqueCorrection", "TorqueCorrection", value)
+    assert carried == got.values["TorqueCorrection"]
+    assert abs(carried - value) <= 0.005 + 1e-12
+
+
+def test_carried_unknown_signal(codec: Codec) -> None:
+    with pytest.raises(CodecError, match=r"GW_TorqueCorrection\.Nope"):
+        codec.carried("GW_TorqueCorrection", "Nope", 1.0)

@@ -320,10 +320,14 @@ def _outcome(res: TraceResult, full: FloatArray, objective: float, source: str,
 
 
 def sent_corrections(records: Sequence[Any]) -> list[float]:
-    """Each cycle's correction as GW_TorqueCorrection carries it (0.01 N m, rounded as
-    `GatewayCore.cycle` sends it): what the plant applied, and a start of the searches that
-    does not move with the last bits of the controller's arithmetic."""
-    return [round(r.correction, 2) for r in records]
+    """Each cycle's correction as GW_TorqueCorrection carries it (the DBC signal's scale,
+    `Codec.carried`): what the plant applied, and a start of the searches that does not
+    move with the last bits of the controller's arithmetic."""
+    from gateway.tools.runner import codec
+
+    c = codec()
+    return [c.carried("GW_TorqueCorrection", "TorqueCorrection", r.correction)
+            for r in records]
 
 
 def compute_bounds(cfg: GatewayConfig, scenario: Scenario, plant_params: PlantParams, seed: int = 0,
