@@ -32,7 +32,8 @@ def make_controller(cfg: GatewayConfig, period: float) -> Controller:
         settings = replace(settings, max_delay_s=max(ident.delay_max_s, settings.delay(c.model)))
     model = replace(c.model, torque_min=max(c.model.torque_min, cfg.safety.torque_min_nm),
                     torque_max=min(c.model.torque_max, cfg.safety.torque_max_nm))
-    return NmpcController(settings, model, c.speed_ref_tau_s, c.twist_gain_rate, c.twist_gain)
+    return NmpcController(settings, model, c.speed_ref_tau_s, c.twist_gain_rate, c.twist_gain,
+                          c.flank_hold)
 
 
 def build_core(cfg: GatewayConfig, codec: Codec, store: LatestValueStore,

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from gateway.common.envelope import EnvelopeParams
 from gateway.common.schema import ConfigError, load_dataclass, read_yaml, rng
+from gateway.flank import FlankHoldConfig
 from gateway.ident import IdentSettings
 from gateway.mass import MassSettings
 from nmpc.model import ModelParams
@@ -118,6 +119,7 @@ class ControllerConfig:
     speed_ref_tau_s: float = field(default=2.0, metadata=rng(0.01, 1000.0))
     twist_gain_rate: float = field(default=20.0, metadata=rng(0.0, 1e4))
     twist_gain: float = field(default=0.5, metadata=rng(0.0, 0.99))
+    flank_hold: FlankHoldConfig = field(default_factory=FlankHoldConfig)
     nmpc: NmpcSettings = field(default_factory=lambda: NmpcSettings(delay_s=0.13))
     model: ModelParams = field(default_factory=ModelParams)
     envelope: EnvelopeParams = field(default_factory=lambda: EnvelopeParams(

@@ -19,6 +19,7 @@ import numpy as np
 
 from gateway.core import ControlOutput
 from gateway.estimator import Estimate
+from gateway.flank import FlankHold, FlankHoldConfig
 from nmpc.model import (
     IX_TW,
     IX_TW_DOT,
@@ -74,7 +75,7 @@ class NmpcController:
 
     def __init__(self, settings: NmpcSettings, params: ModelParams,
                  speed_ref_tau_s: float = 2.0, twist_gain_rate: float = 20.0,
-                 twist_gain: float = 0.5) -> None:
+                 twist_gain: float = 0.5, flank_hold: FlankHoldConfig | None = None) -> None:
         self.settings, self.params = settings, params
         self.tau = speed_ref_tau_s
         self.v_ref: float | None = None
@@ -85,6 +86,8 @@ class NmpcController:
         self._states = StateBuilder(params)
         self._model = params  # at the mass predicted with now (`set_mass`)
         self._next_mass: float | None = None
+        self.flank = (FlankHold(flank_hold, settings.loop_dt, settings.corr_max)
+                      if flank_hold is not None and flank_hold.enabled else None)
 
     def state_from(self, est: Estimate, torque_request: float) -> np.ndarray:
         """Full model state from the estimate (quasi-static where unmeasured; the static
@@ -111,8 +114,13 @@ class NmpcController:
         x0 = self.state_from(est, torque_request)
         res = self.solver.solve(x0, preview, self.pending(torque_request), torque_request,
                                 prev_correction, self.speed_offset(est.speed, torque_request))
-        return ControlOutput(res.correction if res.ok else 0.0, res.ok, res.status,
-                             res.solve_time_ms, res.iterations)
+        corr = res.correction if res.ok else 0.0
+        if self.flank is not None:
+            if res.ok:
+                corr = self.flank.apply(corr, torque_request, est.speed)
+            else:
+                self.flank.reset()
+        return ControlOutput(corr, res.ok, res.status, res.solve_time_ms, res.iterations)
 
     def speed_offset(self, speed: float, torque_request: float) -> float:
         """Advance the reference speed by one period; return reference minus measured."""
@@ -136,11 +144,13 @@ class NmpcController:
         self.solver.prepare()
 
     def reset(self) -> None:
-        """Drop the warm start, the reference speed and the drivetrain observer (the
-        torque history is kept)."""
+        """Drop the warm start, the reference speed, the drivetrain observer and a flank
+        hold (the torque history is kept)."""
         self.solver.reset()
         self.v_ref = None
         self.twist.reset()
+        if self.flank is not None:
+            self.flank.reset()
 
     @property
     def delay_s(self) -> float:

@@ -45,6 +45,10 @@ controller:
   twist_gain_rate: 20.0   # drivetrain twist observer (model.halfshaft_stiffness > 0 only): gain of the
                           # measured twist rate's innovation (motor speed / gear ratio - rear wheels' mean), 1/s
   twist_gain: 0.5         # ... and on the twist, below 1 (0 and 0: open loop)
+  flank_hold:             # after the total torque crosses zero away from the request, keep it on that
+    enabled: false        # side of the drivetrain's lash (gateway/flank.py; opt-in: README)
+    hold_m: 3.0           # ... for this much travel (the rear axle past what the front axle met)
+    margin_nm: 0.3        # ... at least this far beyond zero, N m
   nmpc:                   # the NMPC (nmpc/ocp.py: NmpcSettings); chosen on the robustness matrix (README)
     steps: [0.01, 0.01, 0.01, 0.01, 0.05, 0.05, 0.05, 0.05]  # horizon after the delay, s
     substep: 0.01         # RK4 substep, s
