@@ -86,7 +86,7 @@ class NmpcController:
         self._states = StateBuilder(params)
         self._model = params  # at the mass predicted with now (`set_mass`)
         self._next_mass: float | None = None
-        self.flank = (FlankHold(flank_hold, settings.loop_dt, settings.corr_max)
+        self.flank = (FlankHold(flank_hold, settings.loop_dt)
                       if flank_hold is not None and flank_hold.enabled else None)
 
     def state_from(self, est: Estimate, torque_request: float) -> np.ndarray:

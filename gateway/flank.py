@@ -7,8 +7,9 @@ again with a jolt that a rigid prediction model does not have (README: "Robust c
 control"). After the commanded total torque (request + correction) has crossed zero, away
 from the side of the driver's request, `FlankHold` keeps it at least `margin_nm` beyond
 zero on that far side for `hold_m` of travel, so that the rear axle is past what the front
-axle met before the drivetrain may cross back. It lets go at once when the driver's
-request changes side, or when holding would take a correction beyond `corr_max`. Not in
+axle met before the drivetrain may cross back. It never asks for a larger correction than
+the one that crossed: when the driver's request moves so that holding would need more
+(a harder brake at the coasting request, say), or changes side, it lets go at once. Not in
 the paper: a rule of this project, opt-in (`controller.flank_hold`).
 """
 
@@ -33,12 +34,13 @@ class FlankHoldConfig:
 class FlankHold:
     """The hold's state between cycles: which flank it keeps, and for how many cycles."""
 
-    def __init__(self, cfg: FlankHoldConfig, dt: float, corr_max: float) -> None:
+    def __init__(self, cfg: FlankHoldConfig, dt: float) -> None:
         if not dt > 0.0:
             raise ValueError(f"dt must be positive, got {dt}")
-        self.cfg, self.dt, self.corr_max = cfg, dt, corr_max
+        self.cfg, self.dt = cfg, dt
         self._left = 0  # cycles still held
         self._sign = 0.0  # the held side of zero total torque: +1 or -1
+        self._limit = 0.0  # the crossing correction's magnitude: never held beyond it
         self.holds = 0  # holds started (for tests and logs)
 
     @property
@@ -52,13 +54,13 @@ class FlankHold:
         margin = self.cfg.margin_nm
         if self._left > 0 and self._sign == -side:
             held = self._sign * margin - torque_request  # the total torque at the margin
-            if abs(held) <= self.corr_max:
+            if abs(held) <= self._limit:
                 self._left -= 1
                 return max(correction, held) if self._sign > 0 else min(correction, held)
         self._left = 0
         total = torque_request + correction
         if total * side < 0.0 and abs(total) > margin:
-            self._sign = -side
+            self._sign, self._limit = -side, abs(correction)
             self._left = max(1, round(self.cfg.hold_m / max(speed, MIN_SPEED_M_S) / self.dt))
             self.holds += 1
         return correction

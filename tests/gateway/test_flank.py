@@ -16,8 +16,8 @@ DT = 0.01
 REQ = -1.5  # the coasting request: the overrun flank
 
 
-def _hold(hold_m: float = 3.0, margin: float = 0.3, corr_max: float = 15.0) -> FlankHold:
-    return FlankHold(FlankHoldConfig(True, hold_m, margin), DT, corr_max)
+def _hold(hold_m: float = 3.0, margin: float = 0.3) -> FlankHold:
+    return FlankHold(FlankHoldConfig(True, hold_m, margin), DT)
 
 
 def test_no_crossing_no_change() -> None:
@@ -66,11 +66,13 @@ def test_braking_request_mirrors_and_request_changing_side_releases() -> None:
     assert not h.holding
 
 
-def test_no_hold_beyond_the_correction_limit() -> None:
-    h = _hold(corr_max=5.0)
-    h.apply(5.0, -4.5, 8.0)  # total +0.5: a crossing
-    assert h.apply(0.0, -4.6, 8.0) == pytest.approx(4.9)  # held: within the limit
-    assert h.apply(0.0, -4.8, 8.0) == 0.0  # holding would need 5.1 N m: released
+def test_never_held_beyond_the_crossing_correction() -> None:
+    """A driver who brakes harder during a hold gets the brake: the hold lets go rather
+    than ask for more correction than the one that crossed."""
+    h = _hold()
+    h.apply(2.5, REQ, 8.0)  # total +1.0: a crossing with 2.5 N m
+    assert h.apply(0.0, -2.0, 8.0) == pytest.approx(2.3)  # held: within 2.5 N m
+    assert h.apply(0.0, -10.0, 8.0) == 0.0  # holding would need 10.3 N m: released
     assert not h.holding
 
 
@@ -88,7 +90,7 @@ def test_zero_length_holds_one_cycle_and_bad_period_is_refused() -> None:
     assert h.apply(0.0, REQ, 8.0) == pytest.approx(1.8)
     assert h.apply(0.0, REQ, 8.0) == 0.0
     with pytest.raises(ValueError, match="dt"):
-        FlankHold(FlankHoldConfig(), 0.0, 15.0)
+        FlankHold(FlankHoldConfig(), 0.0)
 
 
 def test_configuration(tmp_path: Path) -> None:
