@@ -114,13 +114,14 @@ class NmpcController:
         x0 = self.state_from(est, torque_request)
         res = self.solver.solve(x0, preview, self.pending(torque_request), torque_request,
                                 prev_correction, self.speed_offset(est.speed, torque_request))
-        corr = res.correction if res.ok else 0.0
+        corr, held = (res.correction if res.ok else 0.0), False
         if self.flank is not None:
             if res.ok:
-                corr = self.flank.apply(corr, torque_request, est.speed)
+                corr = self.flank.apply(res.correction, torque_request, est.speed)
+                held = corr != res.correction
             else:
                 self.flank.reset()
-        return ControlOutput(corr, res.ok, res.status, res.solve_time_ms, res.iterations)
+        return ControlOutput(corr, res.ok, res.status, res.solve_time_ms, res.iterations, held)
 
     def speed_offset(self, speed: float, torque_request: float) -> float:
         """Advance the reference speed by one period; return reference minus measured."""

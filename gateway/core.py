@@ -61,6 +61,7 @@ class ControlOutput:
     status: str
     solve_ms: float = 0.0
     iterations: int = 0
+    held: bool = False  # the flank hold changed the correction (gateway/flank.py)
 
 
 class Controller(Protocol):
@@ -120,6 +121,7 @@ class Counters:
 
     cycles: int = 0
     solver_failures: int = 0
+    held_cycles: int = 0  # cycles in which the flank hold changed the correction
     fault_cycles: int = 0
     active_cycles: int = 0
     faults_seen: dict[str, int] = field(default_factory=dict)
@@ -334,6 +336,8 @@ class GatewayCore:
                  loc: Localisation) -> None:
         c = self.counters
         c.cycles += 1
+        if out.held:
+            c.held_cycles += 1
         if not out.ok:
             c.solver_failures += 1
             self._rlog.warning("solver:" + out.status.split(":")[0], "solver failure",

@@ -124,3 +124,23 @@ def test_hold_turns_a_harmed_bump_into_a_gain() -> None:
         assert abs(out.speed_event_kmh - passive.speed_event_kmh) < 0.2
     assert red["packaged"]["rms_acc_error"] < 0.0  # the harm the hold is for
     assert red["held"]["rms_acc_error"] > 3.0 and red["held"]["vdv"] > 5.0
+
+
+@pytest.mark.slow
+def test_held_cycles_are_counted() -> None:
+    """The core counts the cycles in which the hold changed the correction (the daemon's
+    `stopped` line reports them as `held_cycles`); none without the hold."""
+    from gateway.tools import runner as study
+    from gateway.tools.lockstep import run_lockstep
+    from gateway.tools.robustness import BumpSpec, bump_scenario
+    from sim.params import load_params
+
+    cfg = load_config(None)
+    held = replace(cfg, controller=replace(cfg.controller, flank_hold=FlankHoldConfig(True)))
+    scen, plant = bump_scenario(BumpSpec(0.02, 0.40, 30.0)), load_params(None)
+    counts = {}
+    for name, c in (("packaged", cfg), ("held", held)):
+        run = run_lockstep(c, scen, plant, seed=0, controller=study.nmpc_for(c))
+        counts[name] = run.core.counters.held_cycles
+    assert counts["packaged"] == 0
+    assert 10 <= counts["held"] <= 200  # 3 m at 30 km/h is 36 cycles a hold
