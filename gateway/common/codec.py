@@ -231,17 +231,16 @@ class Codec:
         # per standard frame id: the table row and the precompiled layout, one lookup
         self._rx = {s.frame_id: (s, self._fast.get(s.name)) for s in self.table}
         self._tx_counter: dict[str, int] = {}
-        self._conv = {(m.name, s.name): (float(s.conversion.scale), float(s.conversion.offset))
-                      for m in self.db.messages for s in m.signals}
 
     def carried(self, name: str, signal: str, value: float) -> float:
         """`value` as a frame of message `name` carries it in `signal`: the DBC's raw
         integer round((value - offset) / scale), read back as raw * scale + offset (what a
         receiver decodes; the range is not checked here)."""
         try:
-            scale, offset = self._conv[(name, signal)]
+            conv = self._defs[name].get_signal_by_name(signal).conversion
         except KeyError:
             raise CodecError(f"unknown signal {name}.{signal}") from None
+        scale, offset = float(conv.scale), float(conv.offset)
         return float(round((value - offset) / scale) * scale + offset)
 
     def encode(self, name: str, values: Mapping[str, float], timestamp: float = 0.0,

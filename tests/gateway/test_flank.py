@@ -9,11 +9,16 @@ from pathlib import Path
 import pytest
 
 from gateway.common.schema import ConfigError
-from gateway.config import load_config
+from gateway.config import GatewayConfig, load_config
 from gateway.flank import FlankHold, FlankHoldConfig
 
 DT = 0.01
 REQ = -1.5  # the coasting request: the overrun flank
+
+
+def _held(cfg: GatewayConfig) -> GatewayConfig:
+    """`cfg` with the flank hold on at its default settings."""
+    return replace(cfg, controller=replace(cfg.controller, flank_hold=FlankHoldConfig(True)))
 
 
 def _hold(hold_m: float = 3.0, margin: float = 0.3) -> FlankHold:
@@ -114,7 +119,7 @@ def test_hold_turns_a_harmed_bump_into_a_gain() -> None:
     from sim.params import load_params
 
     cfg = load_config(None)
-    held = replace(cfg, controller=replace(cfg.controller, flank_hold=FlankHoldConfig(True)))
+    held = _held(cfg)
     scen, plant = bump_scenario(BumpSpec(0.02, 0.40, 30.0)), load_params(None)
     passive = study.closed_loop(study.passive(cfg), scen, plant, 0)
     red = {}
@@ -136,7 +141,7 @@ def test_held_cycles_are_counted() -> None:
     from sim.params import load_params
 
     cfg = load_config(None)
-    held = replace(cfg, controller=replace(cfg.controller, flank_hold=FlankHoldConfig(True)))
+    held = _held(cfg)
     scen, plant = bump_scenario(BumpSpec(0.02, 0.40, 30.0)), load_params(None)
     counts = {}
     for name, c in (("packaged", cfg), ("held", held)):
