@@ -67,6 +67,8 @@ controller:
     budget_ms: 5.0        # a slower solve is a failure: zero correction, warm start reset
     prepare: true         # the next step's Jacobian computed once the correction is sent, at this
                           # cycle's parameters one period on (false: all of the step after the inputs)
+    prepare_iterations: 0 # Gauss-Newton steps the preparation takes first on that predicted problem
+                          # (with prepare; the work of more iterations, the latency of `iterations`)
     compile: true         # generate and compile C (cached); interpreted without a compiler
     cache_dir: null       # cache of compiled functions (default: the user cache folder)
   model: {}               # prediction-model parameters (nmpc/model.py: ModelParams), nominal vehicle;

@@ -100,6 +100,10 @@ class NmpcSettings:
     preparation phase (`nmpc.solver`): the first Gauss-Newton step of a solve takes its
     Jacobian from the previous solve's parameters predicted one period on, computed after
     that solve, and only evaluates the residual once the measurements are in.
+    `prepare_iterations` (with `prepare`): Gauss-Newton steps the preparation takes first,
+    on that predicted problem, so that a solve's `iterations` after the measurements start
+    from a sequence already near its optimum (Diehl's advanced-step real-time iteration:
+    the work of several iterations, the latency of one).
     """
 
     steps: tuple[float, ...] = (0.01,) * 4 + (0.05,) * 4
@@ -120,6 +124,7 @@ class NmpcSettings:
     loop_dt: float = field(default=0.01, metadata=rng(1e-3, 0.1))
     budget_ms: float = field(default=5.0, metadata=rng(1e-6, 1e4))
     prepare: bool = True
+    prepare_iterations: int = field(default=0, metadata=rng(0, 50))
     compile: bool = True
     cache_dir: str | None = None
 

@@ -45,38 +45,31 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Sequence
-from pathlib import Path
-from typing import Any, NamedTuple, cast
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gateway.common.casadi_build import compiled
 from gateway.common.envelope import ROAD_ROWS
 from nmpc.model import ModelParams, steady_state
-from nmpc.ocp import (
-    NmpcSettings,
-    Ocp,
-    ParamLayout,
-    build_ocp,
-    correction_bounds,
-    make_grid,
-    shift_index,
-    weight_vector,
+from nmpc.ocp import NmpcSettings, Ocp, correction_bounds, make_grid, shift_index, weight_vector
+from nmpc.steps import (
+    QP_TOL_NM,
+    Buffered,
+    build_jacobian,
+    build_preparation,
+    build_problem,
+    clip,
+    feedback_step_function,
+    qp_options,
+    rti_step_function,
 )
-from nmpc.sensitivity import gauss_newton_function, jacobian_function, residual_function
 
 __all__ = ["NmpcSettings", "RtiController", "SolveResult"]
 
 FloatArray = NDArray[np.float64]
 _LOG = logging.getLogger("quadgw.nmpc")
-_H_REG = 1e-12  # added to the Gauss-Newton Hessian diagonal (typical entries 1e-5..1e-2)
-# The largest KKT residual of an accepted QP step [N m]: a hundredth of the torque
-# frame's resolution (0.01 N m). Exact plugins (daqp, qpoases) give about 1e-14, osqp
-# 1e-7 at most on the controller's problems.
-QP_TOL_NM = 1e-4
 LOG_INTERVAL_S = 5.0
 
 
@@ -95,156 +88,10 @@ class SolveResult(NamedTuple):
     params: FloatArray | None
 
 
-def _clip(u: FloatArray, lo: float, hi: float) -> FloatArray:
-    """`np.clip(u, lo, hi)` in place (lo <= hi), without its dispatch overhead."""
-    np.maximum(u, lo, out=u)
-    return np.minimum(u, hi, out=u)
-
-
 class _Failure(Exception):
     def __init__(self, reason: str, detail: str = "") -> None:
         super().__init__(detail or reason)
         self.reason = reason
-
-
-class _Buffered:
-    """A CasADi function bound to preallocated numpy inputs and outputs (`args` and `res`:
-    arrays to bind instead of fresh ones, by position, so that functions share them)."""
-
-    def __init__(self, fn: ca.Function, args: dict[int, FloatArray] | None = None,
-                 res: dict[int, FloatArray] | None = None) -> None:
-        self.fn = fn
-        self.args = [(args or {}).get(i, np.zeros(fn.nnz_in(i))) for i in range(fn.n_in())]
-        self.res = [(res or {}).get(i, np.zeros(fn.nnz_out(i))) for i in range(fn.n_out())]
-        sizes = [fn.nnz_in(i) for i in range(fn.n_in())] + [
-            fn.nnz_out(i) for i in range(fn.n_out())]
-        if [a.size for a in self.args + self.res] != sizes:  # the buffer would overrun
-            raise ValueError(f"{fn.name()}: arrays of sizes {sizes} needed")
-        self.buf, self.eval = fn.buffer()
-        bind: Any = self.buf  # the stub asks for a size argument the binding refuses
-        for i, a in enumerate(self.args):
-            bind.set_arg(i, memoryview(cast(Any, a)))
-        for i, r in enumerate(self.res):
-            bind.set_res(i, memoryview(cast(Any, r)))
-
-
-def rti_step_function(gn: ca.Function, qp: ca.Function) -> ca.Function:
-    """(U0, P, lo, hi) -> (U1, kkt, check): one Gauss-Newton step of eq 34 from U0 within
-    the box lo <= U <= hi (eq 38).
-
-    (r, H, g) = `gn`(U0, P); dU solves min 0.5 dU'H dU + g'dU on lo - U0 <= dU <= hi - U0
-    with `qp`; U1 = clip(U0 + dU). `kkt` is the step's KKT residual in N m: the largest
-    distance of each dU_i from its coordinate's optimum given the others, projected on its
-    bounds (max |dU - clip(dU - (H dU + g) / diag H)|; zero at the QP's optimum). `check`
-    sums r, H, g and dU: not finite when any of them is not."""
-    u0 = ca.MX.sym("u0", gn.nnz_in(0))
-    p = ca.MX.sym("p", gn.nnz_in(1))
-    lo, hi = ca.MX.sym("lo"), ca.MX.sym("hi")
-    r, h, g = gn(u0, p)
-    return ca.Function("quadgw_nmpc_rti", [u0, p, lo, hi], _box_step(qp, u0, r, h, g, lo, hi))
-
-
-def feedback_step_function(res: ca.Function, qp: ca.Function) -> ca.Function:
-    """(U0, P, H, J, lo, hi) -> (U1, kkt, check): `rti_step_function`'s step with H = J'J
-    and J prepared beforehand (`jacobian_function`, at another P): r = `res`(U0, P) and
-    g = J'r, the rest as there."""
-    n, m = res.nnz_in(0), res.nnz_out(0)
-    u0 = ca.MX.sym("u0", n)
-    p = ca.MX.sym("p", res.nnz_in(1))
-    h, jac = ca.MX.sym("h", n, n), ca.MX.sym("j", m, n)
-    lo, hi = ca.MX.sym("lo"), ca.MX.sym("hi")
-    r = res(u0, p)
-    g = ca.mtimes(jac.T, r)
-    return ca.Function("quadgw_nmpc_feedback", [u0, p, h, jac, lo, hi],
-                       _box_step(qp, u0, r, h, g, lo, hi))
-
-
-def preparation_function(jac: ca.Function, layout: ParamLayout,
-                         shift: Sequence[int]) -> ca.Function:
-    """(U, P, R) -> (J'J, J, check): the next solve's Gauss-Newton matrices of eq 34
-    (`jac`: `jacobian_function`) at the point predicted from this solve's sequence U and
-    parameters P: U shifted one period (the warm start: U[shift]), P one period on (the
-    preview rows R, read one period further along their node times: eq 44 with the car
-    moved on; the pending torques one on, the total just planned, request plus U[0],
-    last; U[0] as the previous correction). `check` sums J'J: not finite when J is not."""
-    u = ca.MX.sym("u", jac.nnz_in(0))
-    p = ca.MX.sym("p", jac.nnz_in(1))
-    rows = ca.MX.sym("r", layout.preview.stop - layout.preview.start)
-    ireq, iprev = layout.torque_request, layout.prev_correction
-    pend = p[layout.pending]
-    if layout.n_pending:
-        pend = ca.vertcat(pend[1:], p[ireq] + u[0])
-    p_next = ca.vertcat(p[:layout.preview.start], rows, pend, p[ireq], u[0], p[iprev + 1:])
-    jtj, j = jac(u[[int(i) for i in shift]], p_next)
-    return ca.Function("quadgw_nmpc_prep", [u, p, rows], [jtj, j, ca.sum1(ca.vec(jtj))])
-
-
-def _box_step(qp: ca.Function, u0: Any, r: Any, h: Any, g: Any, lo: Any, hi: Any
-              ) -> list[Any]:
-    """[U1, kkt, check] of the box QP step from U0 (see `rti_step_function`)."""
-    h = h + _H_REG * ca.DM.eye(u0.numel())  # keeps the QP strictly convex
-    lbx, ubx = lo - u0, hi - u0
-    du = qp(h=h, g=g, lbx=lbx, ubx=ubx)["x"]
-    grad = ca.mtimes(h, du) + g
-    kkt = ca.mmax(ca.fabs(du - ca.fmin(ca.fmax(du - grad / ca.diag(h), lbx), ubx)))
-    check = ca.sum1(r) + ca.sum1(ca.vec(h)) + ca.sum1(g) + ca.sum1(du)
-    return [ca.fmin(ca.fmax(u0 + du, lo), hi), kkt, check]
-
-
-def qp_options(name: str, n: int) -> dict[str, Any]:
-    """Quiet, exact-enough settings for the small dense box QP."""
-    if name == "qpoases":
-        return {"printLevel": "none", "sparse": False, "error_on_fail": False}
-    if name == "osqp":
-        return {"osqp": {"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7, "polish": False},
-                "error_on_fail": False}
-    if name == "hpipm":  # one stage, every variable a 'state' with box bounds
-        return {"N": 0, "nx": [n], "nu": [0], "ng": [0], "error_on_fail": False}
-    return {"error_on_fail": False}
-
-
-# Built problems per (structural settings, model): building the SX graph and hashing its
-# C source costs seconds, so controllers of the same problem (tests, tuning, lockstep
-# runs in one process) share the compiled functions; each keeps its own buffers and state.
-_BUILT: dict[tuple[Any, ...], tuple[Ocp, ca.Function, ca.Function]] = {}
-_BUILT_PREP: dict[tuple[Any, ...], ca.Function] = {}
-
-
-def _structure_key(s: NmpcSettings, p: ModelParams) -> tuple[Any, ...]:
-    return (s.steps, s.substep, s.delay(p), s.n_pending(p), s.loop_dt, s.compile, s.cache_dir,
-            p, s.lash_rate_weight, s.lash_band_nm)
-
-
-def _build(s: NmpcSettings, p: ModelParams, ocp: Ocp | None
-           ) -> tuple[Ocp, ca.Function, ca.Function]:
-    key = _structure_key(s, p)
-    if ocp is None and key in _BUILT:
-        return _BUILT[key]
-    o = ocp or build_ocp(s, p)
-    if ocp is None:  # one compiled substep called along the horizon (nmpc.sensitivity)
-        gn, res = gauss_newton_function(s, p), residual_function(s, p)
-    else:
-        jac = ca.jacobian(o.residual, o.u)
-        gn = ca.Function("quadgw_nmpc_gn", [o.u, o.p],
-                         [o.residual, ca.densify(ca.mtimes(jac.T, jac)),
-                          ca.densify(ca.mtimes(jac.T, o.residual))])
-        res = ca.Function("quadgw_nmpc_res", [o.u, o.p], [o.residual])
-    cache = Path(s.cache_dir) if s.cache_dir else None
-    built = (o, compiled(gn, cache, s.compile), compiled(res, cache, s.compile))
-    if ocp is None:
-        _BUILT[key] = built
-    return built
-
-
-def _build_prep(s: NmpcSettings, p: ModelParams, layout: ParamLayout,
-                shift: Sequence[int]) -> ca.Function:
-    """The preparation (`preparation_function`), compiled and shared like `_build`'s
-    (always the compact form: an OCP given in SX has the same Jacobian to rounding)."""
-    key = _structure_key(s, p)
-    if key not in _BUILT_PREP:
-        _BUILT_PREP[key] = compiled(preparation_function(jacobian_function(s, p), layout, shift),
-                                   Path(s.cache_dir) if s.cache_dir else None, s.compile)
-    return _BUILT_PREP[key]
 
 
 class RtiController:
@@ -257,14 +104,14 @@ class RtiController:
         if ocp is not None and (ocp.params != self.params or ocp.grid != make_grid(
                 self.settings, self.params)):
             raise ValueError("the OCP was built for other model parameters or another grid")
-        self.ocp, gn, res = _build(self.settings, self.params, ocp)
+        self.ocp, gn, res = build_problem(self.settings, self.params, ocp)
         o, s = self.ocp, self.settings
         n = o.grid.n_controls
-        self._res = _Buffered(res)
+        self._res = Buffered(res)
         qp = ca.conic("quadgw_nmpc_qp", s.qp_solver,
                       {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity(0, n)},
                       qp_options(s.qp_solver, n))
-        self._rti = _Buffered(rti_step_function(gn, qp))
+        self._rti = Buffered(rti_step_function(gn, qp))
         self._prepared = False  # the next solve's matrices are ready
         self._solved = False  # a solve's sequence and parameters to prepare from
         self._delay = s.delay(self.params)
@@ -278,15 +125,27 @@ class RtiController:
         # the preparation (J'J, J at the last solve's sequence and parameters predicted
         # one period on: it reads them where the solve leaves them) and the feedback step
         # (over the full step's parameters and box; the preparation's matrices its input)
-        self._prep: _Buffered | None = None
-        self._fb: _Buffered | None = None
+        self._prep: Buffered | None = None
+        self._fb: Buffered | None = None
         if s.prepare:
             rti_args = self._rti.args
-            self._fb = _Buffered(feedback_step_function(res, qp),
+            self._fb = Buffered(feedback_step_function(res, qp),
                                  args={1: rti_args[1], 4: rti_args[2], 5: rti_args[3]})
-            self._prep = _Buffered(_build_prep(s, self.params, o.layout, self._shift.tolist()),
+            self._prep = Buffered(build_preparation(s, self.params, o.layout, self._shift.tolist()),
                                    args={0: self._u, 1: rti_args[1]},
                                    res={0: self._fb.args[2], 1: self._fb.args[3]})
+        # the advanced steps (`prepare_iterations`): full steps on the predicted problem,
+        # then J'J and J at their result
+        self._p_ahead = np.zeros(o.layout.size)
+        self._u_ahead = np.zeros(n)
+        self._advanced = False  # the next solve starts from `_u_ahead`, not the shift
+        self._adv: Buffered | None = None
+        self._jac: Buffered | None = None
+        if self._fb is not None and s.prepare_iterations > 0:
+            self._adv = Buffered(self._rti.fn, args={1: self._p_ahead})
+            self._jac = Buffered(build_jacobian(s, self.params),
+                                  args={0: self._u_ahead, 1: self._p_ahead},
+                                  res={0: self._fb.args[2], 1: self._fb.args[3]})
         shape = self.preview_shape
         # views: the last solve's preview rows, and the preparation's input of them ahead
         self._rows = self._rti.args[1][o.layout.preview].reshape(shape)
@@ -394,7 +253,7 @@ class RtiController:
         """Forget the warm start (the next solve starts from a zero correction) and any
         preparation."""
         self._u[:] = 0.0
-        self._prepared = self._solved = False
+        self._prepared = self._solved = self._advanced = False
 
     def prepare(self) -> None:
         """The preparation phase of the next solve (with `settings.prepare`; else nothing):
@@ -406,10 +265,42 @@ class RtiController:
             return
         try:  # the preview rows one period on: one BLAS product, the rest compiled
             np.matmul(self._ahead, self._rows, out=self._rows_ahead)
+            if self._adv is not None and self._advance():
+                return
             prep.eval()
             self._prepared = math.isfinite(prep.res[2][0])
         except Exception:  # the next solve takes the full step instead
             self._prepared = False
+
+    def _advance(self) -> bool:
+        """`prepare_iterations` Gauss-Newton steps on the next solve's problem as the
+        preparation predicts it (`preparation_function`'s parameters, built here), from
+        the shifted sequence within the last box; then J'J and J at their result, from
+        which the next solve starts. False (nothing kept) when a step is not finite or
+        not optimal: the plain preparation is made instead."""
+        adv, jac, lay = self._adv, self._jac, self.ocp.layout
+        assert adv is not None and jac is not None
+        p, pa, u = self._rti.args[1], self._p_ahead, self._u
+        pa[:] = p
+        pa[lay.preview] = self._rows_ahead.ravel()
+        if lay.n_pending:
+            pend = pa[lay.pending]
+            pend[:-1] = p[lay.pending][1:]
+            pend[-1] = p[lay.torque_request] + u[0]
+        pa[lay.prev_correction] = u[0]
+        adv.args[2][0], adv.args[3][0] = lo, hi = self._rti.args[2][0], self._rti.args[3][0]
+        step = clip(u[self._shift], lo, hi)
+        for _ in range(self.settings.prepare_iterations):
+            adv.args[0][:] = step
+            adv.eval()
+            step = adv.res[0]
+            if not (math.isfinite(adv.res[2][0]) and math.isfinite(step.sum())
+                    and adv.res[1][0] <= QP_TOL_NM):
+                return False
+        self._u_ahead[:] = step
+        jac.eval()
+        self._prepared = self._advanced = math.isfinite(float(jac.res[0].sum()))
+        return self._prepared
 
     # Evaluation helpers ----------------------------------------------------------------
     def _pack(self, out: FloatArray, x0: ArrayLike, preview: ArrayLike, pending: ArrayLike,
@@ -517,7 +408,8 @@ class RtiController:
             self._pack(p, x0, preview, pending, torque_request, prev_correction, speed_offset)
             lo, hi = self.bounds(float(torque_request))
             rti.args[2][0], rti.args[3][0] = lo, hi
-            u = _clip(self._u[self._shift], lo, hi)
+            u = clip(self._u_ahead.copy() if self._advanced else self._u[self._shift], lo, hi)
+            self._advanced = False
             for _ in range(self.settings.iterations):
                 u, kkt, check = self._iterate(u)
                 if not (math.isfinite(check) and math.isfinite(u.sum())):

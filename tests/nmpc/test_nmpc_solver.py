@@ -12,6 +12,7 @@ import pytest
 from nmpc_cases import SPEED, TORQUE, balance_torque, bump_preview, steady_case
 
 from nmpc import solver as solver_mod
+from nmpc import steps
 from nmpc.model import IX_TM, IX_V, N_STATES, steady_state
 from nmpc.reference import ReferenceSolver
 from nmpc.solver import RtiController
@@ -179,7 +180,7 @@ def test_qp_error_and_exception(ctrl: RtiController, monkeypatch: pytest.MonkeyP
     n = c.n_controls
     ok = c._iterate
     # a step off the QP's optimum by more than the tolerance: refused
-    monkeypatch.setattr(c, "_iterate", lambda u: (ok(u)[0], 10 * solver_mod.QP_TOL_NM, 0.0))
+    monkeypatch.setattr(c, "_iterate", lambda u: (ok(u)[0], 10 * steps.QP_TOL_NM, 0.0))
     _fails(c.solve(*case, 0.0), "qp_failure")
     monkeypatch.setattr(c, "_iterate", lambda u: (ok(u)[0], float("nan"), 0.0))
     _fails(c.solve(*case, 0.0), "qp_failure")
@@ -214,10 +215,10 @@ def test_step_function_checks_the_qp() -> None:
     n = 6
     gn, h, g = _toy_gn(n)
     qp = ca.conic("qp", "daqp", {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity(0, n)},
-                  solver_mod.qp_options("daqp", n))
+                  steps.qp_options("daqp", n))
     u0, lo, hi = np.zeros(n), -0.3, 0.4
     u1, kkt, check = (np.array(x).ravel() for x in
-                      solver_mod.rti_step_function(gn, qp)(u0, 0.0, lo, hi))
+                      steps.rti_step_function(gn, qp)(u0, 0.0, lo, hi))
     free = np.linalg.solve(h, -g)
     assert np.any(free < lo) or np.any(free > hi)  # some bounds are active
     assert float(kkt[0]) < 1e-12 and np.isfinite(check[0])
@@ -232,9 +233,9 @@ def test_step_function_checks_the_qp() -> None:
     half = ca.Function("half", [hs, gs, lbx, ubx],
                        [0.5 * qp(h=hs, g=gs, lbx=lbx, ubx=ubx)["x"]],
                        ["h", "g", "lbx", "ubx"], ["x"])
-    _, kkt, _ = solver_mod.rti_step_function(gn, half)(u0, 0.0, lo, hi)
-    assert float(kkt) > 100 * solver_mod.QP_TOL_NM
-    _, _, check = solver_mod.rti_step_function(gn, qp)(u0, float("nan"), lo, hi)
+    _, kkt, _ = steps.rti_step_function(gn, half)(u0, 0.0, lo, hi)
+    assert float(kkt) > 100 * steps.QP_TOL_NM
+    _, _, check = steps.rti_step_function(gn, qp)(u0, float("nan"), lo, hi)
     assert not np.isfinite(float(check))
 
 
@@ -380,4 +381,88 @@ def test_buffers_of_the_wrong_size_are_refused() -> None:
     u = ca.MX.sym("u", 3)
     fn = ca.Function("f", [u], [2 * u])
     with pytest.raises(ValueError, match="sizes"):
-        solver_mod._Buffered(fn, res={0: np.zeros(2)})
+        steps.Buffered(fn, res={0: np.zeros(2)})
+
+
+def _next_problem(ctrl: RtiController, case: tuple[np.ndarray, np.ndarray, np.ndarray, float]
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
+    """The parameters the preparation predicts after solving `case` (as in
+    `test_prepared_step_is_the_full_step_at_the_predicted_parameters`)."""
+    x0, preview, pending, request = case
+    u0 = float(ctrl._u[0])
+    return (x0, np.vstack([preview[1:], preview[-1:]]), np.append(pending[1:], request + u0),
+            request, u0)
+
+
+def test_advanced_steps_are_full_steps_on_the_predicted_problem(ctrl: RtiController) -> None:
+    """`prepare_iterations` k: k full Gauss-Newton steps on the predicted problem in the
+    preparation, one in the feedback; on exactly that problem, the same as k + 1 full steps
+    of a controller without a preparation (to rounding)."""
+    adv = variant(ctrl, prepare=True, prepare_iterations=2)
+    full = variant(ctrl, prepare=False)
+    case = steady_case(ctrl, bump_preview(ctrl, 0.2))
+    for c in (adv, full):
+        c.reset()
+        assert c.solve(*case, 0.0).ok
+    adv.prepare()
+    assert adv._prepared and adv._advanced
+    nxt = _next_problem(adv, case)
+    three = variant(ctrl, prepare=False, iterations=3)
+    three.reset()
+    three._u[:] = full._u
+    three._solved = True
+    a, b = three.solve(*nxt), adv.solve(*nxt)
+    assert b.ok and b.iterations == 1 and not (adv._prepared or adv._advanced)
+    np.testing.assert_allclose(b.sequence, a.sequence, rtol=0.0, atol=1e-9)
+    one = full.solve(*nxt)  # one step from the warm start alone lands elsewhere
+    assert float(np.abs(one.sequence - a.sequence).max()) > 1e-6
+
+
+def test_advanced_corrections_do_not_depend_on_when_the_preparation_ran(
+        ctrl: RtiController) -> None:
+    after, inside = (variant(ctrl, prepare=True, prepare_iterations=2) for _ in range(2))
+    plain = variant(ctrl, prepare=True)
+    cases = [steady_case(ctrl, bump_preview(ctrl, hit)) for hit in (0.3, 0.29, 0.28, 0.27)]
+    got: dict[str, list[np.ndarray]] = {"after": [], "inside": [], "plain": []}
+    for c in (after, inside, plain):
+        c.reset()
+    for case in cases:
+        got["after"].append(after.solve(*case, 0.0).sequence)
+        after.prepare()
+        got["inside"].append(inside.solve(*case, 0.0).sequence)
+        got["plain"].append(plain.solve(*case, 0.0).sequence)
+        plain.prepare()
+    assert all(np.array_equal(a, b) for a, b in zip(got["after"], got["inside"], strict=True))
+    assert max(float(np.abs(a - b).max())
+               for a, b in zip(got["after"][1:], got["plain"][1:], strict=True)) > 1e-6
+
+
+def test_a_failed_advanced_step_leaves_the_plain_preparation(
+        ctrl: RtiController, monkeypatch: pytest.MonkeyPatch) -> None:
+    adv, plain = variant(ctrl, prepare=True, prepare_iterations=2), variant(ctrl, prepare=True)
+    case = steady_case(ctrl, bump_preview(ctrl, 0.2))
+    for c in (adv, plain):
+        c.reset()
+        c.solve(*case, 0.0)
+    stepper = adv._adv
+    assert stepper is not None
+
+    def non_finite() -> None:
+        stepper.res[0].fill(np.nan)
+
+    monkeypatch.setattr(stepper, "eval", non_finite)
+    adv.prepare()
+    plain.prepare()
+    assert adv._prepared and not adv._advanced
+    nxt = _next_problem(adv, case)
+    np.testing.assert_array_equal(adv.solve(*nxt).sequence, plain.solve(*nxt).sequence)
+    adv.prepare()
+    adv.reset()
+    assert not (adv._prepared or adv._advanced)
+
+
+def test_advanced_steps_need_the_preparation(ctrl: RtiController) -> None:
+    c = variant(ctrl, prepare=False, prepare_iterations=2)
+    assert c._adv is None and c._jac is None
+    with pytest.raises(ValueError):
+        variant(ctrl, prepare_iterations=-1)
