@@ -119,9 +119,10 @@ class ControllerConfig:
     speed_ref_tau_s: float = field(default=2.0, metadata=rng(0.01, 1000.0))
     twist_gain_rate: float = field(default=20.0, metadata=rng(0.0, 1e4))
     twist_gain: float = field(default=0.5, metadata=rng(0.0, 0.99))
-    flank_hold: FlankHoldConfig = field(default_factory=FlankHoldConfig)
-    nmpc: NmpcSettings = field(default_factory=lambda: NmpcSettings(delay_s=0.13))
-    model: ModelParams = field(default_factory=ModelParams)
+    flank_hold: FlankHoldConfig = field(default_factory=lambda: FlankHoldConfig(enabled=True))
+    nmpc: NmpcSettings = field(default_factory=lambda: NmpcSettings(
+        delay_s=0.11, r_du=5e-4, lash_rate_weight=3e-4, prepare_iterations=2))
+    model: ModelParams = field(default_factory=lambda: ModelParams(halfshaft_stiffness=3500.0))
     envelope: EnvelopeParams = field(default_factory=lambda: EnvelopeParams(
         half_length_m=0.29, half_height_m=0.14, shape=1.9, cam_spacing_m=0.08, grid_m=0.005))
 
@@ -148,8 +149,8 @@ class GatewayConfig:
     route: RouteConfig = field(default_factory=RouteConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
-    identification: IdentSettings = field(default_factory=IdentSettings)
-    mass_estimation: MassSettings = field(default_factory=MassSettings)
+    identification: IdentSettings = field(default_factory=lambda: IdentSettings(latency_s=0.01))
+    mass_estimation: MassSettings = field(default_factory=lambda: MassSettings(enabled=True))
     plausibility: PlausibilityConfig = field(default_factory=PlausibilityConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)

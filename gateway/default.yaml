@@ -46,33 +46,35 @@ controller:
                           # measured twist rate's innovation (motor speed / gear ratio - rear wheels' mean), 1/s
   twist_gain: 0.5         # ... and on the twist, below 1 (0 and 0: open loop)
   flank_hold:             # after the total torque crosses zero away from the request, keep it on that
-    enabled: false        # side of the drivetrain's lash (gateway/flank.py; opt-in: README)
+    enabled: true         # side of the drivetrain's lash (gateway/flank.py; README)
     hold_m: 3.0           # ... for this much travel (the rear axle past what the front axle met)
     margin_nm: 0.3        # ... at least this far beyond zero, N m
   nmpc:                   # the NMPC (nmpc/ocp.py: NmpcSettings); chosen on the robustness matrix (README)
     steps: [0.01, 0.01, 0.01, 0.01, 0.05, 0.05, 0.05, 0.05]  # horizon after the delay, s
     substep: 0.01         # RK4 substep, s
-    iterations: 1         # Gauss-Newton iterations per cycle (real-time iteration)
+    iterations: 1         # Gauss-Newton iterations per cycle after the inputs (real-time iteration)
     qp_solver: daqp       # daqp, qpoases, osqp or hpipm
     q_acc: 3.0            # acceleration error (eqs 34-37)
     q_terminal: 0.01      # terminal acceleration error
-    r_du: 0.0003          # change of correction
+    r_du: 0.0005          # change of correction
     r_u: 1.0e-06          # correction
     q_speed: 0.0          # speed lost against the reference speed (0: eq 35, the acceleration alone;
                           # giving the speed back after a bump is an acceleration nobody asked for)
-    lash_rate_weight: 0.0001  # motor torque rate while near zero torque, where the drivetrain crosses
+    lash_rate_weight: 0.0003  # motor torque rate while near zero torque, where the drivetrain crosses
     lash_band_nm: 2.0     # its backlash (... this wide, N m): cross seldom and slowly (0: off)
     corr_max: 15.0        # never above safety.corr_max_nm
-    delay_s: 0.13         # delay compensated: inverter 100 ms + frame transport + drivetrain take-up
+    delay_s: 0.11         # delay compensated: inverter 100 ms + frame transport (the drivetrain's take-up
+                          # is in the lash-aware model; the rigid model's preset compensates 0.13)
     budget_ms: 5.0        # a slower solve is a failure: zero correction, warm start reset
     prepare: true         # the next step's Jacobian computed once the correction is sent, at this
                           # cycle's parameters one period on (false: all of the step after the inputs)
-    prepare_iterations: 0 # Gauss-Newton steps the preparation takes first on that predicted problem
+    prepare_iterations: 2 # Gauss-Newton steps the preparation takes first on that predicted problem
                           # (with prepare; the work of more iterations, the latency of `iterations`)
     compile: true         # generate and compile C (cached); interpreted without a compiler
     cache_dir: null       # cache of compiled functions (default: the user cache folder)
-  model: {}               # prediction-model parameters (nmpc/model.py: ModelParams), nominal vehicle;
-                          # halfshaft_stiffness > 0 (e.g. 3500) adds the drivetrain lash and twist (eqs 19-26)
+  model:                  # prediction-model parameters (nmpc/model.py: ModelParams), nominal vehicle
+    halfshaft_stiffness: 3500.0  # > 0: the drivetrain's lash and twist in the prediction (eqs 19-26;
+                          # 3500 fits the car's 6.7 Hz shuffle); 0: the rigid model of section 6.2
   envelope:               # tandem elliptical cams (eqs 1-4) used for the preview
     half_length_m: 0.29
     half_height_m: 0.14
@@ -89,7 +91,8 @@ identification:          # powertrain pure delay and lag from the car's own CAN 
   enabled: false          # run the estimator on the live frames, send GW_Ident, follow the estimate
   adapt: true             # ... and let the NMPC's delay and lag follow a confident estimate
   state_file: null        # JSON file of the last estimate, read back at start-up (null = none)
-  latency_s: 0.03         # compensated delay = identified pure delay + this bus/loop latency
+  latency_s: 0.01         # compensated delay = identified pure delay + this bus/loop latency (the
+                          # rigid model's preset adds the drivetrain's take-up: 0.03)
   delay_min_s: 0.06       # bounds of the compensated delay (the compiled maximum is delay_max_s)
   delay_max_s: 0.2
   lag_min_s: 0.05         # bounds of the prediction model's motor lag
@@ -112,7 +115,7 @@ identification:          # powertrain pure delay and lag from the car's own CAN 
   max_window_s: 3.0       # a longer stretch of changes is fitted in windows of this length
 
 mass_estimation:         # the car's total mass from the pull-away, for the NMPC's prediction (gateway/mass.py)
-  enabled: false          # estimate it and let the prediction model follow (opt-in: README)
+  enabled: true           # estimate it and let the prediction model follow (README)
   min_kg: 400.0           # bounds of the estimate
   max_kg: 800.0
   min_torque_nm: 20.0     # a sample counts while the reported motor torque is at least this ...

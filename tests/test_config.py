@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -22,17 +23,31 @@ def test_default_is_valid() -> None:
                                                                                  ())
 
 
-def test_the_lash_robust_preset_is_a_config_with_the_lash_aware_model() -> None:
-    """The preset loads; it changes the prediction model, not the safety layer, and does
-    not bring back the speed term the packaged weights dropped."""
-    cfg, packaged = load_config(MODEL_PRESET_DIR / "lash-robust.yaml"), load_config()
-    model = cfg.controller.model
-    assert model.halfshaft_stiffness > 0.0 and model.backlash_half > 0.0
-    assert cfg.controller.nmpc.iterations > 1 and cfg.controller.nmpc.q_speed == 0.0
-    assert packaged.controller.model.halfshaft_stiffness == 0.0
-    assert cfg.safety == packaged.safety and cfg.controller.kind == "nmpc"
-    assert cfg.controller.nmpc.lash_rate_weight > 0.0  # without it, chatter across the lash
-    assert cfg.mass_estimation.enabled and cfg.mass_estimation.cautious
+def test_the_packaged_controller_is_lash_aware_and_the_presets_differ_where_they_say() -> None:
+    """The packaged prediction model carries the drivetrain's lash; `rigid` is the paper's
+    section 6.2 model with its own delay and weights; `lash-robust` is the packaged
+    controller with its iterations after the inputs. None touches the safety layer or
+    brings back the speed term."""
+    packaged = load_config()
+    rigid = load_config(MODEL_PRESET_DIR / "rigid.yaml")
+    robust = load_config(MODEL_PRESET_DIR / "lash-robust.yaml")
+    pc, pn = packaged.controller, packaged.controller.nmpc
+    assert pc.model.halfshaft_stiffness > 0.0 and pc.model.backlash_half > 0.0
+    assert pn.lash_rate_weight > 0.0  # without it, chatter across the lash
+    assert pn.iterations == 1 and pn.prepare_iterations > 0 and pn.prepare
+    assert pc.flank_hold.enabled and packaged.mass_estimation.enabled
+    assert packaged.mass_estimation.cautious
+    assert rigid.controller.model.halfshaft_stiffness == 0.0
+    assert not rigid.controller.flank_hold.enabled and not rigid.mass_estimation.enabled
+    assert rigid.controller.nmpc.prepare_iterations == 0
+    assert rigid.controller.nmpc.delay_s is not None and pn.delay_s is not None
+    assert rigid.controller.nmpc.delay_s > pn.delay_s  # the take-up the rigid model lacks
+    rn = robust.controller.nmpc
+    assert (rn.iterations, rn.prepare_iterations) == (1 + pn.prepare_iterations, 0)
+    assert replace(robust.controller, nmpc=pn) == pc
+    for cfg in (rigid, robust):
+        assert cfg.safety == packaged.safety and cfg.controller.kind == "nmpc"
+        assert cfg.controller.nmpc.q_speed == 0.0
 
 
 def test_realtime_section_loads(tmp_path: Path) -> None:

@@ -13,6 +13,7 @@ import pytest
 from gateway.cli import main
 from gateway.common.codec import Codec
 from gateway.config import load_config
+from gateway.tools.study import MODEL_PRESET_DIR
 
 DT = 0.01
 
@@ -100,10 +101,24 @@ def test_online_identification_gives_the_reduction_back_from_the_second_lap() ->
     gets far less (the identification is what makes the difference)."""
     from gateway.tools.bench_identify import bench_online
 
-    out = bench_online(load_config(), plant_delay_s=0.12, laps=2)
+    # the rigid controller, which a wrong delay harms (the packaged one: the next test)
+    out = bench_online(load_config(MODEL_PRESET_DIR / "rigid.yaml"), plant_delay_s=0.12,
+                       laps=2)
     nominal = out["reduction_pct_nominal_plant_configured_delay"]
     assert nominal > 10.0
     assert out["reduction_pct_this_plant_configured_delay"] < 0.6 * nominal
     assert out["min_share_of_nominal_from_lap_2_pct"] >= 80.0
     assert out["compensated_delay_end_s"] == pytest.approx(0.15, abs=0.005)
     assert out["estimate_history"][-1]["confident"]
+
+
+def test_the_packaged_controller_follows_the_identified_delay_and_keeps_its_reduction() -> None:
+    """The lash-aware controller compensates the identified delay plus its own 10 ms
+    (the drivetrain's take-up is in its model), and from the second lap keeps at least
+    80 % of what it gets on the nominal plant."""
+    from gateway.tools.bench_identify import bench_online
+
+    out = bench_online(load_config(), plant_delay_s=0.12, laps=2)
+    assert out["reduction_pct_nominal_plant_configured_delay"] > 5.0
+    assert out["compensated_delay_end_s"] == pytest.approx(0.13, abs=0.005)
+    assert out["min_share_of_nominal_from_lap_2_pct"] >= 80.0

@@ -10,6 +10,7 @@ import pytest
 from gateway.tools import bound_cmd
 from gateway.tools import bound_opt as opt
 from gateway.tools.bound_timing import TimingBound, TimingObjective, _window
+from gateway.tools.study import MODEL_PRESET_DIR
 
 
 class _Quadratic:
@@ -123,8 +124,10 @@ def test_timing_bound_on_the_step(tmp_path_factory: pytest.TempPathFactory,
     monkeypatch.setattr(opt, "SMOOTHING", (2000.0,))
     monkeypatch.setattr(opt, "ITERATIONS", (40,))
     out = tmp_path_factory.mktemp("timing-out")
-    tb = timing_bound(load_config(), load_scenario("step"), load_params(), spread_ms=10,
-                      out=out)
+    # the rigid controller's sequences as the starts (the bounds are local optima, and
+    # these short searches keep close to their starts)
+    cfg = load_config(MODEL_PRESET_DIR / "rigid.yaml")
+    tb = timing_bound(cfg, load_scenario("step"), load_params(), spread_ms=10, out=out)
     assert tb.delays_ms == [90.0, 100.0, 110.0] and not tb.cached
     data = tb.to_json()
     for c in ("nmpc", "bound", "bound_timing"):
@@ -137,5 +140,5 @@ def test_timing_bound_on_the_step(tmp_path_factory: pytest.TempPathFactory,
     assert red["bound"]["rms_acc_error"][1] > red["bound_timing"]["rms_acc_error"][1]
     assert tb.objective <= min(tb.starts.values()) + 1e-9
     assert (out / "bound_timing.log").exists()
-    again = timing_bound(load_config(), load_scenario("step"), load_params(), spread_ms=10)
+    again = timing_bound(cfg, load_scenario("step"), load_params(), spread_ms=10)
     assert again.cached and again.reduction_pct == tb.reduction_pct

@@ -11,9 +11,13 @@ import pytest
 from gateway.common.schema import ConfigError
 from gateway.config import GatewayConfig, load_config
 from gateway.flank import FlankHold, FlankHoldConfig
+from gateway.tools.study import MODEL_PRESET_DIR
 
 DT = 0.01
 REQ = -1.5  # the coasting request: the overrun flank
+
+
+RIGID = MODEL_PRESET_DIR / "rigid.yaml"
 
 
 def _held(cfg: GatewayConfig) -> GatewayConfig:
@@ -99,7 +103,8 @@ def test_zero_length_holds_one_cycle_and_bad_period_is_refused() -> None:
 
 
 def test_configuration(tmp_path: Path) -> None:
-    assert not load_config(None).controller.flank_hold.enabled  # opt-in
+    assert load_config(None).controller.flank_hold == FlankHoldConfig(True, 3.0, 0.3)
+    assert not load_config(RIGID).controller.flank_hold.enabled
     path = tmp_path / "c.yaml"
     path.write_text("controller:\n  flank_hold: {enabled: true, hold_m: 2.5}\n")
     got = load_config(path).controller.flank_hold
@@ -111,23 +116,24 @@ def test_configuration(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_hold_turns_a_harmed_bump_into_a_gain() -> None:
-    """The 2 cm x 40 cm bump at 30 km/h: the packaged controller crosses the lash back
-    during the event and makes the ride worse; held, it does not."""
+    """The 2 cm x 40 cm bump at 30 km/h: the rigid controller without the hold (the
+    preset of the one packaged before) crosses the lash back during the event and makes
+    the ride worse; held, it does not."""
     from gateway.tools import kpi
     from gateway.tools import runner as study
     from gateway.tools.robustness import BumpSpec, bump_scenario
     from sim.params import load_params
 
-    cfg = load_config(None)
+    cfg = load_config(RIGID)
     held = _held(cfg)
     scen, plant = bump_scenario(BumpSpec(0.02, 0.40, 30.0)), load_params(None)
     passive = study.closed_loop(study.passive(cfg), scen, plant, 0)
     red = {}
-    for name, c in (("packaged", cfg), ("held", held)):
+    for name, c in (("free", cfg), ("held", held)):
         out = study.closed_loop(c, scen, plant, 0)
         red[name] = kpi.reduction_pct(passive.kpis, out.kpis)
         assert abs(out.speed_event_kmh - passive.speed_event_kmh) < 0.2
-    assert red["packaged"]["rms_acc_error"] < 0.0  # the harm the hold is for
+    assert red["free"]["rms_acc_error"] < 0.0  # the harm the hold is for
     assert red["held"]["rms_acc_error"] > 3.0 and red["held"]["vdv"] > 5.0
 
 
@@ -140,12 +146,12 @@ def test_held_cycles_are_counted() -> None:
     from gateway.tools.robustness import BumpSpec, bump_scenario
     from sim.params import load_params
 
-    cfg = load_config(None)
+    cfg = load_config(RIGID)
     held = _held(cfg)
     scen, plant = bump_scenario(BumpSpec(0.02, 0.40, 30.0)), load_params(None)
     counts = {}
-    for name, c in (("packaged", cfg), ("held", held)):
+    for name, c in (("free", cfg), ("held", held)):
         run = run_lockstep(c, scen, plant, seed=0, controller=study.nmpc_for(c))
         counts[name] = run.core.counters.held_cycles
-    assert counts["packaged"] == 0
+    assert counts["free"] == 0
     assert 10 <= counts["held"] <= 200  # 3 m at 30 km/h is 36 cycles a hold

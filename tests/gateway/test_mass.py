@@ -12,6 +12,7 @@ from gateway.common.schema import ConfigError
 from gateway.config import load_config
 from gateway.core import GatewayCore
 from gateway.mass import MassEstimator, MassSettings
+from gateway.tools.study import MODEL_PRESET_DIR
 from nmpc.model import ModelParams, drag
 
 P = ModelParams()
@@ -107,7 +108,8 @@ def test_bounds_in_the_wrong_order_are_a_config_error(tmp_path: Path) -> None:
 
 def test_packaged_settings() -> None:
     cfg = load_config(None).mass_estimation
-    assert cfg == MassSettings() and not cfg.enabled and cfg.cautious
+    assert cfg == replace(MassSettings(), enabled=True) and cfg.cautious  # on, downwards only
+    assert not load_config(MODEL_PRESET_DIR / "rigid.yaml").mass_estimation.enabled
 
 
 @pytest.mark.slow

@@ -17,6 +17,7 @@ from gateway.controller import NmpcController, TwistObserver
 from gateway.core import ControlOutput
 from gateway.estimator import Estimate
 from gateway.tools.lockstep import LOCKSTEP_BUDGET_MS, run_lockstep
+from gateway.tools.study import MODEL_PRESET_DIR
 from nmpc.model import ModelParams
 from sim import vehicle as veh
 from sim.params import load_params
@@ -84,7 +85,7 @@ class _Probe:
 def test_observer_tracks_the_plants_twist_while_the_nmpc_crosses_the_lash() -> None:
     from gateway.assemble import make_controller
 
-    base = load_config()
+    base = load_config(MODEL_PRESET_DIR / "rigid.yaml")  # no flank hold: free crossings
     errs = {}
     for gains in ((20.0, 0.5), (0.0, 0.0)):
         # an NMPC that takes the drivetrain across its lash again and again (the speed
