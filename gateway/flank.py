@@ -10,7 +10,7 @@ zero on that far side for `hold_m` of travel, so that the rear axle is past what
 axle met before the drivetrain may cross back. It never asks for a larger correction than
 the one that crossed: when the driver's request moves so that holding would need more
 (a harder brake at the coasting request, say), or changes side, it lets go at once. Not in
-the paper: a rule of this project, opt-in (`controller.flank_hold`).
+the paper: a rule of this project (`controller.flank_hold`, on in the packaged configuration).
 """
 
 from __future__ import annotations
