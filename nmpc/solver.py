@@ -25,6 +25,12 @@ A solve that finds no preparation makes it itself first, from the same stored se
 and parameters, so the corrections do not depend on whether or when `prepare` was
 called: only the time from the measurements to the correction does.
 
+With `settings.prepare_iterations` k > 0 the preparation first takes k full Gauss-Newton
+steps on that predicted problem, from the shifted sequence, and computes J'J and J at their
+result, from which the next solve then starts (the advanced-step real-time iteration:
+k + `iterations` steps a cycle, only `iterations` of them after the measurements). A step
+that is not finite or not optimal drops them for the plain preparation.
+
 QP plugin: daqp (dual active set, exact on a box QP, silent) is the default; osqp
 (ADMM, inexact on near-zero costs), qpoases (prints a banner) and hpipm are accepted.
 A QP step is accepted when it meets the box QP's optimality (KKT) conditions to within
@@ -130,10 +136,11 @@ class RtiController:
         if s.prepare:
             rti_args = self._rti.args
             self._fb = Buffered(feedback_step_function(res, qp),
-                                 args={1: rti_args[1], 4: rti_args[2], 5: rti_args[3]})
-            self._prep = Buffered(build_preparation(s, self.params, o.layout, self._shift.tolist()),
-                                   args={0: self._u, 1: rti_args[1]},
-                                   res={0: self._fb.args[2], 1: self._fb.args[3]})
+                                args={1: rti_args[1], 4: rti_args[2], 5: rti_args[3]})
+            self._prep = Buffered(build_preparation(s, self.params, o.layout,
+                                                    self._shift.tolist()),
+                                  args={0: self._u, 1: rti_args[1]},
+                                  res={0: self._fb.args[2], 1: self._fb.args[3]})
         # the advanced steps (`prepare_iterations`): full steps on the predicted problem,
         # then J'J and J at their result
         self._p_ahead = np.zeros(o.layout.size)
@@ -144,8 +151,8 @@ class RtiController:
         if self._fb is not None and s.prepare_iterations > 0:
             self._adv = Buffered(self._rti.fn, args={1: self._p_ahead})
             self._jac = Buffered(build_jacobian(s, self.params),
-                                  args={0: self._u_ahead, 1: self._p_ahead},
-                                  res={0: self._fb.args[2], 1: self._fb.args[3]})
+                                 args={0: self._u_ahead, 1: self._p_ahead},
+                                 res={0: self._fb.args[2], 1: self._fb.args[3]})
         shape = self.preview_shape
         # views: the last solve's preview rows, and the preparation's input of them ahead
         self._rows = self._rti.args[1][o.layout.preview].reshape(shape)
