@@ -177,3 +177,24 @@ def test_count_lead_in_reaches_the_cells_bound(tmp_path: Path,
     plant, scen = robustness.cell_inputs(setup, cell)
     assert robustness._bound(setup, scen, plant) == {"rms_acc_error": 0.5}
     assert asked == [True]
+
+
+def test_the_shipped_matrices_load_by_name_with_their_scenario_files() -> None:
+    """Each matrix of `sim/matrices` loads by its name; a scenario file it names lies
+    beside it and builds; every cell names a scenario and a plant of its own matrix."""
+    from gateway.tools.robustness import MATRIX_DIR, list_matrices, load_matrix
+    from sim.scenario import load_scenario
+
+    names = list_matrices()
+    assert {"fourth", "fifth", "sixth", "ninth", "drivetrain-variants", "iso-pullaway",
+            "coasting"} <= set(names)
+    for name in names:
+        m = load_matrix(name)
+        assert m.cells and {c.scenario for c in m.cells} <= set(m.scenarios)
+        assert {c.plant for c in m.cells} <= set(m.plants)
+        for scen in m.scenarios.values():
+            if isinstance(scen, str) and scen.endswith(".yaml"):
+                assert Path(scen).parent == MATRIX_DIR / "scenarios"
+                assert load_scenario(scen).spec.event_end_m > 0.0
+    with pytest.raises(ConfigError, match="one of: coasting"):
+        load_matrix("no-such-matrix")

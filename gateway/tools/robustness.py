@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+import sim
 from gateway.common.schema import ConfigError, read_yaml
 from gateway.config import GatewayConfig
 from gateway.tools import kpi
@@ -34,6 +35,7 @@ if TYPE_CHECKING:
     from sim.scenario import Scenario
 
 
+MATRIX_DIR = Path(sim.__file__).parent / "matrices"  # the shipped matrices
 HARM_PCT = 1.0  # a KPI this much worse than passive marks the cell harmed
 JUDGED = ("rms_acc_error", "vdv")
 SETS = ("training", "held-out")
@@ -151,10 +153,28 @@ def default_matrix() -> Matrix:
     return Matrix(scenarios, plants, tuple(cells))
 
 
-def load_matrix(path: str | Path) -> Matrix:
-    """A matrix YAML: `scenarios` (name: shipped name / file, or {bump: {height_m,
-    length_m, speed_kmh}}), `plants` (name: {dotted path or shorthand: value}), `cells`
-    (a list of {scenario, plant, set}; default: every scenario on every plant, held out)."""
+def list_matrices() -> list[str]:
+    """Names of the shipped matrices (`sim/matrices`)."""
+    return sorted(p.stem for p in MATRIX_DIR.glob("*.yaml"))
+
+
+def matrix_path(name_or_path: str | Path) -> Path:
+    """A shipped matrix by name, or a matrix file by path."""
+    path = Path(name_or_path)
+    if not path.suffix and not path.exists():
+        path = MATRIX_DIR / f"{name_or_path}.yaml"
+        if not path.exists():
+            raise ConfigError(str(name_or_path), "", "a matrix name (one of: "
+                              + ", ".join(list_matrices()) + ") or a YAML file")
+    return path
+
+
+def load_matrix(name_or_path: str | Path) -> Matrix:
+    """A matrix YAML, by path or shipped name (`list_matrices`): `scenarios` (name: shipped
+    name / file, a relative file beside the matrix first, or {bump: {height_m, length_m,
+    speed_kmh}}), `plants` (name: {dotted path or shorthand: value}), `cells` (a list of
+    {scenario, plant, set}; default: every scenario on every plant, held out)."""
+    path = matrix_path(name_or_path)
     src = str(path)
     doc = read_yaml(path)
     if not isinstance(doc, dict):
@@ -164,7 +184,11 @@ def load_matrix(path: str | Path) -> Matrix:
         raise ConfigError(src, unknown[0], "one of scenarios, plants, cells")
     scenarios: dict[str, str | BumpSpec] = {}
     for name, value in _mapping(doc.get("scenarios"), src, "scenarios").items():
-        scenarios[str(name)] = _scenario_entry(value, src, f"scenarios.{name}")
+        scen = _scenario_entry(value, src, f"scenarios.{name}")
+        if isinstance(scen, str) and Path(scen).suffix and not Path(scen).is_absolute() and (
+                path.parent / scen).exists():
+            scen = str(path.parent / scen)  # a file beside the matrix
+        scenarios[str(name)] = scen
     plants: dict[str, dict[str, float]] = {"nominal": {}}
     raw_plants = doc.get("plants")
     for name, value in (_mapping(raw_plants, src, "plants") if raw_plants is not None

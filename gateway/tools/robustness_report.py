@@ -22,6 +22,7 @@ from gateway.tools.robustness import (
     CellResult,
     RobustSetup,
     default_matrix,
+    list_matrices,
     load_matrix,
     run_matrix,
     summary,
@@ -159,7 +160,9 @@ def add_parser(sub: Any) -> None:
                     f"is harmed when rms_acc_error or vdv is more than {HARM_PCT:g} % worse "
                     "than passive. Training and held-out cells are summarised apart.",
         epilog="Example: quadgw study robustness --jobs 2 --out out/robustness --json")
-    p.add_argument("--matrix", metavar="FILE", help="matrix YAML (default: the packaged one)")
+    p.add_argument("--matrix", metavar="FILE|NAME",
+                   help="matrix YAML, or a shipped one by name: "
+                        + ", ".join(list_matrices()) + " (default: the packaged one)")
     p.add_argument("--set", choices=("all", *SETS), default="all",
                    help="run only the training or the held-out cells (default: all)")
     p.add_argument("--bound", action="store_true",

@@ -264,9 +264,10 @@ def add_subparser(sub: Any) -> None:
     p.add_argument("--grid", required=True, metavar="SPEC",
                    help="weights to vary: 'q_acc=1,10;r_du=1e-4:1e-2:3;r_u=1e-6' "
                         "(LO:HI:N = N log-spaced values); names: " + ", ".join(TUNABLE_NAMES))
-    p.add_argument("--matrix", nargs="?", const="", metavar="FILE",
+    p.add_argument("--matrix", nargs="?", const="", metavar="FILE|NAME",
                    help="tune on the cells of a robustness matrix instead of --scenario "
-                        "(no FILE: the packaged one; see quadgw study robustness), ranked "
+                        "(no FILE: the packaged one; a NAME: a shipped one, see quadgw "
+                        "study robustness --help), ranked "
                         "by the robust eq 49: harmed cells first, then the mean reduction; "
                         "the best point is then run on the cells outside --set")
     p.add_argument("--set", choices=("training", "all"), default="training",
