@@ -68,6 +68,7 @@ from nmpc.steps import (
     build_problem,
     clip,
     feedback_step_function,
+    next_parameters_function,
     qp_options,
     rti_step_function,
 )
@@ -148,7 +149,11 @@ class RtiController:
         self._advanced = False  # the next solve starts from `_u_ahead`, not the shift
         self._adv: Buffered | None = None
         self._jac: Buffered | None = None
-        if self._fb is not None and s.prepare_iterations > 0:
+        self._next_p: Buffered | None = None
+        if self._fb is not None and self._prep is not None and s.prepare_iterations > 0:
+            self._next_p = Buffered(next_parameters_function(n, o.layout),
+                                    args={0: self._u, 1: self._rti.args[1],
+                                          2: self._prep.args[2]}, res={0: self._p_ahead})
             self._adv = Buffered(self._rti.fn, args={1: self._p_ahead})
             self._jac = Buffered(build_jacobian(s, self.params),
                                  args={0: self._u_ahead, 1: self._p_ahead},
@@ -281,22 +286,15 @@ class RtiController:
 
     def _advance(self) -> bool:
         """`prepare_iterations` Gauss-Newton steps on the next solve's problem as the
-        preparation predicts it (`preparation_function`'s parameters, built here), from
-        the shifted sequence within the last box; then J'J and J at their result, from
-        which the next solve starts. False (nothing kept) when a step is not finite or
-        not optimal: the plain preparation is made instead."""
-        adv, jac, lay = self._adv, self._jac, self.ocp.layout
-        assert adv is not None and jac is not None
-        p, pa, u = self._rti.args[1], self._p_ahead, self._u
-        pa[:] = p
-        pa[lay.preview] = self._rows_ahead.ravel()
-        if lay.n_pending:
-            pend = pa[lay.pending]
-            pend[:-1] = p[lay.pending][1:]
-            pend[-1] = p[lay.torque_request] + u[0]
-        pa[lay.prev_correction] = u[0]
+        preparation predicts it (`next_parameters`), from the shifted sequence within the
+        last box; then J'J and J at their result, from which the next solve starts. False
+        (nothing kept) when a step is not finite or not optimal: the plain preparation is
+        made instead."""
+        adv, jac, next_p = self._adv, self._jac, self._next_p
+        assert adv is not None and jac is not None and next_p is not None
+        next_p.eval()  # into `_p_ahead`, the advanced steps' parameters
         adv.args[2][0], adv.args[3][0] = lo, hi = self._rti.args[2][0], self._rti.args[3][0]
-        step = clip(u[self._shift], lo, hi)
+        step = clip(self._u[self._shift], lo, hi)
         for _ in range(self.settings.prepare_iterations):
             adv.args[0][:] = step
             adv.eval()

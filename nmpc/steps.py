@@ -88,23 +88,38 @@ def feedback_step_function(res: ca.Function, qp: ca.Function) -> ca.Function:
                        _box_step(qp, u0, r, h, g, lo, hi))
 
 
-def preparation_function(jac: ca.Function, layout: ParamLayout,
-                         shift: Sequence[int]) -> ca.Function:
-    """(U, P, R) -> (J'J, J, check): the next solve's Gauss-Newton matrices of eq 34
-    (`jac`: `jacobian_function`) at the point predicted from this solve's sequence U and
-    parameters P: U shifted one period (the warm start: U[shift]), P one period on (the
-    preview rows R, read one period further along their node times: eq 44 with the car
-    moved on; the pending torques one on, the total just planned, request plus U[0],
-    last; U[0] as the previous correction). `check` sums J'J: not finite when J is not."""
-    u = ca.MX.sym("u", jac.nnz_in(0))
-    p = ca.MX.sym("p", jac.nnz_in(1))
-    rows = ca.MX.sym("r", layout.preview.stop - layout.preview.start)
+def next_parameters(u: Any, p: Any, rows: Any, layout: ParamLayout) -> Any:
+    """P one period on, as the preparation predicts it from a solve's sequence U and
+    parameters P: the preview rows R (read one period further along their node times:
+    eq 44 with the car moved on), the pending torques one on with the total just planned
+    (request plus U[0]) last, U[0] as the previous correction; the rest as it is."""
     ireq, iprev = layout.torque_request, layout.prev_correction
     pend = p[layout.pending]
     if layout.n_pending:
         pend = ca.vertcat(pend[1:], p[ireq] + u[0])
-    p_next = ca.vertcat(p[:layout.preview.start], rows, pend, p[ireq], u[0], p[iprev + 1:])
-    jtj, j = jac(u[[int(i) for i in shift]], p_next)
+    return ca.vertcat(p[:layout.preview.start], rows, pend, p[ireq], u[0], p[iprev + 1:])
+
+
+def _prediction_inputs(n_u: int, layout: ParamLayout) -> tuple[Any, Any, Any]:
+    """The symbols (U, P, R) of `next_parameters`."""
+    return (ca.MX.sym("u", n_u), ca.MX.sym("p", layout.size),
+            ca.MX.sym("r", layout.preview.stop - layout.preview.start))
+
+
+def next_parameters_function(n_u: int, layout: ParamLayout) -> ca.Function:
+    """(U, P, R) -> `next_parameters`: the problem the advanced steps solve."""
+    u, p, rows = _prediction_inputs(n_u, layout)
+    return ca.Function("quadgw_nmpc_next_p", [u, p, rows], [next_parameters(u, p, rows, layout)])
+
+
+def preparation_function(jac: ca.Function, layout: ParamLayout,
+                         shift: Sequence[int]) -> ca.Function:
+    """(U, P, R) -> (J'J, J, check): the next solve's Gauss-Newton matrices of eq 34
+    (`jac`: `jacobian_function`) at the point predicted from this solve's sequence U and
+    parameters P: U shifted one period (the warm start: U[shift]), P one period on
+    (`next_parameters`). `check` sums J'J: not finite when J is not."""
+    u, p, rows = _prediction_inputs(jac.nnz_in(0), layout)
+    jtj, j = jac(u[[int(i) for i in shift]], next_parameters(u, p, rows, layout))
     return ca.Function("quadgw_nmpc_prep", [u, p, rows], [jtj, j, ca.sum1(ca.vec(jtj))])
 
 
