@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from gateway.common.envelope import EnvelopeParams
-from gateway.common.schema import ConfigError, load_dataclass, read_yaml, rng
+from gateway.common.schema import ConfigError, load_dataclass, read_yaml, rng, shipped_names
 
 DEFAULT_PARAMS = Path(__file__).with_name("plant_default.yaml")
 PRESET_DIR = Path(__file__).with_name("presets")
@@ -262,7 +262,7 @@ def load_params(path: str | Path | None = None, *, over_default: bool = True) ->
 
 def list_presets() -> list[str]:
     """Names of the shipped plant presets (`quadricycle` is sim/plant_default.yaml)."""
-    return [DEFAULT_PRESET, *sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))]
+    return [DEFAULT_PRESET, *shipped_names(PRESET_DIR)]
 
 
 def preset_path(name: str) -> Path:

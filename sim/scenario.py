@@ -18,7 +18,14 @@ from pathlib import Path
 import numpy as np
 
 from gateway.common.route import RouteMap, straight_route
-from gateway.common.schema import ConfigError, load_dataclass, read_yaml, rng
+from gateway.common.schema import (
+    ConfigError,
+    load_dataclass,
+    read_yaml,
+    rng,
+    shipped_names,
+    shipped_or_file,
+)
 from sim import road as roads
 from sim.road import RoadProfile
 
@@ -148,17 +155,12 @@ class Scenario:
 
 def list_scenarios() -> list[str]:
     """Names of the shipped scenarios."""
-    return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+    return shipped_names(SCENARIO_DIR)
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """A shipped scenario by name, or a scenario file by path."""
-    path = Path(name_or_path)
-    if not path.suffix and not path.exists():
-        path = SCENARIO_DIR / f"{name_or_path}.yaml"
-        if not path.exists():
-            raise ConfigError(str(name_or_path), "", "a scenario name (one of: "
-                              + ", ".join(list_scenarios()) + ") or a YAML file")
+    path = shipped_or_file(name_or_path, SCENARIO_DIR, "scenario")
     src = str(path)
     spec = load_dataclass(ScenarioSpec, read_yaml(path), src)
     return build_scenario(spec, src, base_dir=path.parent)

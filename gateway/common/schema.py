@@ -78,6 +78,24 @@ def read_yaml(path: str | Path) -> Any:
         raise ConfigError(str(path), "", f"valid YAML{line}") from exc
 
 
+def shipped_names(folder: Path) -> list[str]:
+    """Names (file stems) of the YAML files shipped in `folder`."""
+    return sorted(p.stem for p in folder.glob("*.yaml"))
+
+
+def shipped_or_file(name_or_path: str | Path, folder: Path, kind: str) -> Path:
+    """A file by path, or a shipped one by name (`folder`/NAME.yaml, for a name with no
+    suffix that is no file here); ConfigError naming the shipped ones for an unknown
+    name (`kind`: what they are, e.g. "scenario")."""
+    path = Path(name_or_path)
+    if not path.suffix and not path.exists():
+        path = folder / f"{name_or_path}.yaml"
+        if not path.exists():
+            raise ConfigError(str(name_or_path), "", f"a {kind} name (one of: "
+                              + ", ".join(shipped_names(folder)) + ") or a YAML file")
+    return path
+
+
 def load_dataclass(cls: type[T], data: object, source: str, prefix: str = "",
                    base: object = None) -> T:
     """Build `cls` (a dataclass) from `data`; missing keys take their defaults.

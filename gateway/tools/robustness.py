@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 import sim
-from gateway.common.schema import ConfigError, read_yaml
+from gateway.common.schema import ConfigError, read_yaml, shipped_names, shipped_or_file
 from gateway.config import GatewayConfig
 from gateway.tools import kpi
 from gateway.tools import runner as study
@@ -155,18 +155,7 @@ def default_matrix() -> Matrix:
 
 def list_matrices() -> list[str]:
     """Names of the shipped matrices (`sim/matrices`)."""
-    return sorted(p.stem for p in MATRIX_DIR.glob("*.yaml"))
-
-
-def matrix_path(name_or_path: str | Path) -> Path:
-    """A shipped matrix by name, or a matrix file by path."""
-    path = Path(name_or_path)
-    if not path.suffix and not path.exists():
-        path = MATRIX_DIR / f"{name_or_path}.yaml"
-        if not path.exists():
-            raise ConfigError(str(name_or_path), "", "a matrix name (one of: "
-                              + ", ".join(list_matrices()) + ") or a YAML file")
-    return path
+    return shipped_names(MATRIX_DIR)
 
 
 def load_matrix(name_or_path: str | Path) -> Matrix:
@@ -174,7 +163,7 @@ def load_matrix(name_or_path: str | Path) -> Matrix:
     name / file, a relative file beside the matrix first, or {bump: {height_m, length_m,
     speed_kmh}}), `plants` (name: {dotted path or shorthand: value}), `cells` (a list of
     {scenario, plant, set}; default: every scenario on every plant, held out)."""
-    path = matrix_path(name_or_path)
+    path = shipped_or_file(name_or_path, MATRIX_DIR, "matrix")
     src = str(path)
     doc = read_yaml(path)
     if not isinstance(doc, dict):

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 import nmpc
-from gateway.common.schema import ConfigError, load_dataclass, read_yaml, rng
+from gateway.common.schema import ConfigError, load_dataclass, read_yaml, rng, shipped_names
 from gateway.tools import kpi, robustness_report
 from nmpc.ocp import NmpcSettings
 
@@ -96,7 +96,7 @@ def load_controller_preset(name_or_path: str) -> ControllerPreset:
     if not path.suffix and not path.exists():
         path = MODEL_PRESET_DIR / f"{name_or_path}.yaml"
         if not path.exists():
-            names = ", ".join(sorted(p.stem for p in MODEL_PRESET_DIR.glob("*.yaml")))
+            names = ", ".join(shipped_names(MODEL_PRESET_DIR))
             raise ConfigError("--config", "", f"one of {names} or a YAML file", name_or_path)
     return load_dataclass(ControllerPreset, read_yaml(path), str(path))
 
