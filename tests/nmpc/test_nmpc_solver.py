@@ -273,16 +273,29 @@ def test_shared_ocp_must_match(ctrl: RtiController) -> None:
         RtiController(ctrl.settings, dataclasses.replace(ctrl.params, cda=0.5), ocp=ctrl.ocp)
 
 
+Case = tuple[np.ndarray, np.ndarray, np.ndarray, float]
+
+
+def solved_on_a_bump(ctrl: RtiController, *controllers: RtiController
+                     ) -> tuple[Case, list[bool]]:
+    """Each controller reset and then solved once on a bump 0.2 s ahead: the case, and
+    whether each solve was ok."""
+    case = steady_case(ctrl, bump_preview(ctrl, 0.2))
+    oks = []
+    for c in controllers:
+        c.reset()
+        oks.append(c.solve(*case, 0.0).ok)
+    return case, oks
+
+
 def test_prepared_step_is_the_full_step_at_the_predicted_parameters(ctrl: RtiController
                                                                    ) -> None:
     """The preparation predicts the next solve's parameters (the preview one period on,
     the pending torques with the total just planned): a solve given exactly those takes
     the full Gauss-Newton step (to rounding) in the prepared one's two phases."""
     full, split = variant(ctrl, prepare=False), variant(ctrl, prepare=True)
-    x0, preview, pending, request = steady_case(ctrl, bump_preview(ctrl, 0.2))
-    for c in (full, split):
-        c.reset()
-        assert c.solve(x0, preview, pending, request, 0.0).ok
+    (x0, preview, pending, request), oks = solved_on_a_bump(ctrl, full, split)
+    assert all(oks)
     split.prepare()
     assert split._prepared and full._prep is None
     u0 = float(split._u[0])
@@ -321,10 +334,7 @@ def test_corrections_do_not_depend_on_when_the_preparation_ran(ctrl: RtiControll
 def test_a_failed_preparation_leaves_the_full_step(ctrl: RtiController,
                                                    monkeypatch: pytest.MonkeyPatch) -> None:
     split, full = variant(ctrl, prepare=True), variant(ctrl, prepare=False)
-    case = steady_case(ctrl, bump_preview(ctrl, 0.2))
-    for c in (split, full):
-        c.reset()
-        c.solve(*case, 0.0)
+    case, _ = solved_on_a_bump(ctrl, split, full)
     prep = split._prep
     assert prep is not None
     x0 = split._rti.args[1][0]
@@ -384,7 +394,7 @@ def test_buffers_of_the_wrong_size_are_refused() -> None:
         steps.Buffered(fn, res={0: np.zeros(2)})
 
 
-def _next_problem(ctrl: RtiController, case: tuple[np.ndarray, np.ndarray, np.ndarray, float]
+def _next_problem(ctrl: RtiController, case: Case
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
     """The parameters the preparation predicts after solving `case` (as in
     `test_prepared_step_is_the_full_step_at_the_predicted_parameters`)."""
@@ -400,10 +410,8 @@ def test_advanced_steps_are_full_steps_on_the_predicted_problem(ctrl: RtiControl
     of a controller without a preparation (to rounding)."""
     adv = variant(ctrl, prepare=True, prepare_iterations=2)
     full = variant(ctrl, prepare=False)
-    case = steady_case(ctrl, bump_preview(ctrl, 0.2))
-    for c in (adv, full):
-        c.reset()
-        assert c.solve(*case, 0.0).ok
+    case, oks = solved_on_a_bump(ctrl, adv, full)
+    assert all(oks)
     adv.prepare()
     assert adv._prepared and adv._advanced
     nxt = _next_problem(adv, case)
@@ -440,10 +448,7 @@ def test_advanced_corrections_do_not_depend_on_when_the_preparation_ran(
 def test_a_failed_advanced_step_leaves_the_plain_preparation(
         ctrl: RtiController, monkeypatch: pytest.MonkeyPatch) -> None:
     adv, plain = variant(ctrl, prepare=True, prepare_iterations=2), variant(ctrl, prepare=True)
-    case = steady_case(ctrl, bump_preview(ctrl, 0.2))
-    for c in (adv, plain):
-        c.reset()
-        c.solve(*case, 0.0)
+    case, _ = solved_on_a_bump(ctrl, adv, plain)
     stepper = adv._adv
     assert stepper is not None
 
